@@ -1,0 +1,34 @@
+"""Timing helpers shared by the benchmarks: medians and tails in µs, never asserted in tests."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+
+def time_calls(fn: Callable[[], object], n: int, warmup: int = 200) -> np.ndarray:
+    """Per-call wall times in µs over n calls (after a warm-up)."""
+    for _ in range(warmup):
+        fn()
+    out = np.empty(n)
+    clock = time.perf_counter_ns
+    for i in range(n):
+        t0 = clock()
+        fn()
+        out[i] = clock() - t0
+    return out / 1e3
+
+
+def summary(samples_us: np.ndarray) -> dict[str, float]:
+    return {
+        "median_us": float(np.median(samples_us)),
+        "p99_us": float(np.percentile(samples_us, 99)),
+        "max_us": float(np.max(samples_us)),
+    }
+
+
+def row(name: str, s: dict[str, float], base: dict[str, float] | None = None) -> str:
+    ratio = f"  ×{base['median_us'] / s['median_us']:.1f} vs baseline" if base else ""
+    return f"{name:<34} median {s['median_us']:9.2f} µs   p99 {s['p99_us']:9.2f} µs{ratio}"

@@ -1,0 +1,78 @@
+"""Shared CLI helpers: platform selection, pose parsing, one-line errors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from stewart_rt.config import ConfigError, load_platform, load_preset
+from stewart_rt.geometry import Platform
+from stewart_rt.kinematics import PoseError, as_pose
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit code 2 by default."""
+
+    def __init__(self, message: str, exit_code: int = 2):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def add_platform_args(p: argparse.ArgumentParser, default_preset: str = "rotary") -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--preset", default=None, help=f"platform preset: rotary | thesis (default {default_preset})")
+    g.add_argument("--config", default=None, metavar="FILE", help="a platform or daemon TOML file")
+    p.set_defaults(_default_preset=default_preset)
+
+
+def platform_from_args(args: argparse.Namespace) -> Platform:
+    try:
+        if getattr(args, "config", None):
+            return load_platform(args.config)
+        return load_preset(args.preset or args._default_preset)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+
+
+def add_pose_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("pose", nargs="+", metavar="POSE", help="x y z roll pitch yaw (m, rad; relative to home)")
+    p.add_argument("--deg", action="store_true", help="read roll, pitch and yaw in degrees")
+
+
+def parse_pose(values: list[str], deg: bool) -> np.ndarray:
+    if len(values) != 6:
+        raise CliError(f"pose: expected 6 values (x y z roll pitch yaw), got {len(values)}")
+    try:
+        nums = [float(v) for v in values]
+    except ValueError as exc:
+        raise CliError(f"pose: not a number ({exc})") from None
+    try:
+        pose = as_pose(nums)
+    except PoseError as exc:
+        raise CliError(str(exc)) from None
+    if deg:
+        pose[3:] = np.radians(pose[3:])
+    return pose
+
+
+def print_json(obj: Any) -> None:
+    json.dump(obj, sys.stdout, indent=None, allow_nan=False, default=_default)
+    sys.stdout.write("\n")
+    sys.stdout.flush()
+
+
+def _default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None

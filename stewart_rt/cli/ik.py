@@ -1,0 +1,41 @@
+"""`stewart-rt ik POSE`: leg lengths, servo angles, pulses and reachability of one pose (SPEC §7)."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from stewart_rt.cli.common import add_platform_args, add_pose_args, parse_pose, platform_from_args, print_json
+from stewart_rt.reachability import DEFAULT_CONDITION_NUMBER_MAX, check_pose
+
+
+def register(p: argparse.ArgumentParser) -> None:
+    add_pose_args(p)
+    add_platform_args(p)
+    p.add_argument("--json", action="store_true", help="print the SPEC §7 JSON object")
+    p.add_argument(
+        "--condition-max",
+        type=float,
+        default=DEFAULT_CONDITION_NUMBER_MAX,
+        help=f"condition-number bound for reachability (default {DEFAULT_CONDITION_NUMBER_MAX:g})",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    platform = platform_from_args(args)
+    pose = parse_pose(args.pose, args.deg)
+    report = check_pose(platform, pose, condition_number_max=args.condition_max)
+    if args.json:
+        print_json(report.to_json())
+    else:
+        print(f"platform {platform.name} ({platform.actuator}), h0 = {platform.home_height_m:.6f} m")
+        print("leg  length_m   angle_rad  angle_deg  pulse_us")
+        for i in range(6):
+            a = report.servo_angles_rad[i]
+            pw = report.pulse_widths_us[i]
+            mark = "  clamped" if report.clamped[i] else ""
+            print(f"{i + 1:>3}  {report.leg_lengths_m[i]:.6f}  {a:>9.6f}  {np.degrees(a):>9.4f}  {pw:>8.2f}{mark}")
+        print(f"condition number {report.condition_number:.3f} (ω columns scaled by r_p)")
+        print("reachable" if report.reachable else "UNREACHABLE: " + "; ".join(report.reasons))
+    return 0 if report.reachable else 1

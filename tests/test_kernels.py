@@ -1,0 +1,29 @@
+"""The compiled tick kernel agrees with the readable numpy reference."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from stewart_rt import kinematics as kin
+from stewart_rt.kernels import TickKinematics
+from stewart_rt.pwm import PulseMapper
+
+u = st.floats(-1.0, 1.0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.tuples(u, u, u, u, u, u).map(np.array))
+def test_kernel_matches_reference(rotary, x):
+    pose = x * np.array([0.06, 0.06, 0.05, 0.5, 0.5, 0.6])  # includes unreachable poses
+    mapper = PulseMapper(rotary, kin.home_servo_angles(rotary))
+    tick = TickKinematics(rotary, mapper)
+    r = tick(pose)
+    np.testing.assert_allclose(r.leg_lengths_m, kin.leg_lengths(rotary, pose), atol=1e-14)
+    np.testing.assert_allclose(r.leg_jacobian, kin.leg_jacobian(rotary, pose), atol=1e-13)
+    sol = kin.servo_angles(rotary, pose)
+    np.testing.assert_array_equal(r.reachable, sol.reachable)
+    np.testing.assert_allclose(r.servo_angles_rad, sol.angles_rad, atol=1e-13, equal_nan=True)
+    ref = mapper.to_pulses(sol.angles_rad)
+    np.testing.assert_allclose(r.pulse_widths_us, ref.pulse_widths_us, atol=1e-9)
+    np.testing.assert_array_equal(r.clamped, ref.clamped)
+    assert r.unreachable_count == int((~sol.reachable).sum())
