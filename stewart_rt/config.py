@@ -98,8 +98,8 @@ class BackendConfig:
     device_number: int = 12
     channels: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
     feedback_channels: tuple[int, ...] = ()  # Maestro analog inputs wired to servo pots, leg order
-    feedback_counts_at_min: float = 0.0  # pot reading (0..1023) at angle_min_rad
-    feedback_counts_at_max: float = 1023.0  # pot reading at angle_max_rad
+    feedback_counts_at_pulse_min: float = 0.0  # pot reading (0..1023) where the servo sits at pulse_min_us
+    feedback_counts_at_pulse_max: float = 1023.0  # pot reading where the servo sits at pulse_max_us
     error_poll_divider: int = 50
     write_timeout_s: float = 0.05
     reconnect_backoff_s: tuple[float, float] = (0.1, 2.0)  # first, max
