@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _stats import row, summary, time_calls  # noqa: E402
+from _stats import row, summary, time_calls
 
-from stewart_rt import kinematics as kin  # noqa: E402
-from stewart_rt.config import load_preset  # noqa: E402
-from stewart_rt.kernels import TickKinematics  # noqa: E402
-from stewart_rt.pwm import PulseMapper  # noqa: E402
+from stewart_rt import kinematics as kin
+from stewart_rt.config import load_preset
+from stewart_rt.kernels import TickKinematics
+from stewart_rt.pwm import PulseMapper
 
 
 def per_leg_python(platform, mapper, pose):
@@ -35,7 +35,7 @@ def per_leg_python(platform, mapper, pose):
         d = [m[k] + rp[k] - b[k] for k in range(3)]
         length = math.sqrt(sum(x * x for x in d))
         u = [x / length for x in d]
-        jrow = u + [rp[1] * u[2] - rp[2] * u[1], rp[2] * u[0] - rp[0] * u[2], rp[0] * u[1] - rp[1] * u[0]]
+        jrow = [*u, rp[1] * u[2] - rp[2] * u[1], rp[2] * u[0] - rp[0] * u[2], rp[0] * u[1] - rp[1] * u[0]]
         r_m, s, beta = platform.arm_length_m, platform.rod_length_m, platform.servo_beta_rad[i]
         L = length * length - s * s + r_m * r_m
         M = 2 * r_m * d[2]

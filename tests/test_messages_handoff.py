@@ -1,0 +1,136 @@
+"""Messages (one definition, JSON + schemas) and the loop → thread hand-off."""
+
+import json
+import threading
+
+import jsonschema
+import numpy as np
+import pytest
+
+from stewart_rt import messages as m
+from stewart_rt.handoff import EventRing, LatestBox, TelemetryRing
+
+
+def setpoint_json(**over):
+    d = {"schema_version": 1, "seq": 3, "stamp_ns": 1_700_000_000_000_000_000, "pose": [0.01, 0, 0, 0, 0, 0.1]}
+    d.update(over)
+    return json.dumps(d).encode()
+
+
+def test_setpoint_round_trip():
+    sp = m.decode(m.Setpoint, setpoint_json(velocity=[0, 0, 0, 0, 0, 0]))
+    assert sp.seq == 3 and sp.pose[0] == 0.01 and sp.velocity == [0.0] * 6
+    assert m.decode(m.Setpoint, m.encode(sp)) == sp
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"{not json", "malformed"),
+        (setpoint_json(schema_version=2), "schema_version"),
+        (setpoint_json(pose=[0, 0, 0]), "invalid"),
+        (setpoint_json(seq=-1), "invalid"),
+        (setpoint_json(colour="red"), "invalid"),
+        (b'{"schema_version":1,"seq":1,"stamp_ns":1,"pose":[0,0,0,0,0,1e999]}', "non_finite"),
+    ],
+)
+def test_bad_payloads_have_reasons(payload, reason):
+    with pytest.raises(m.MessageError) as exc:
+        m.decode(m.Setpoint, payload)
+    assert exc.value.reason == reason
+    assert reason in m.REJECTION_REASONS
+
+
+def test_published_schemas_are_current_and_validate_messages():
+    for name, schema in m.all_schemas().items():
+        path = m.SCHEMA_DIR / f"{name}.schema.json"
+        assert json.loads(path.read_text()) == schema, f"{path} is stale: run python -m stewart_rt.messages"
+    ints = np.arange(m.ROW_INTS, dtype=np.int64)
+    ints[3] = 1
+    floats = np.linspace(0, 1, m.ROW_FLOATS)
+    t = m.telemetry_from_row(ints, floats)
+    jsonschema.validate(json.loads(m.encode(t)), m.json_schema(m.Telemetry))
+    for channel, msg in m.channel_messages(t).items():
+        jsonschema.validate(json.loads(m.encode(msg)), m.json_schema(m.CHANNEL_TYPES[channel]))
+    assert t.state == "running" and t.tick == 0 and t.stamp_ns == 1
+
+
+def test_nan_columns_become_null():
+    floats = np.zeros(m.ROW_FLOATS)
+    floats[m.ROW_SLICES["q_measured"]] = np.nan
+    t = m.telemetry_from_row(np.zeros(m.ROW_INTS, dtype=np.int64), floats)
+    assert t.q_measured is None and t.effort == [0.0] * 6
+
+
+def test_ring_delivers_every_row_to_each_reader_in_order():
+    ring = TelemetryRing(capacity=64)
+    a, b = ring.reader(), ring.reader()
+    for k in range(50):
+        ints, floats = ring.slot()
+        ints[0] = k
+        floats[0] = k * 0.5
+        ring.commit()
+    ba = a.read()
+    assert ba.dropped == 0 and ba.ints[:, 0].tolist() == list(range(50))
+    assert b.read(max_rows=10).ints[:, 0].tolist() == list(range(10))
+    assert b.read().ints[:, 0].tolist() == list(range(10, 50))
+
+
+def test_ring_counts_what_a_slow_reader_lost():
+    ring = TelemetryRing(capacity=16)
+    r = ring.reader()
+    for k in range(100):
+        ring.slot()[0][0] = k
+        ring.commit()
+    batch = r.read()
+    assert batch.dropped + len(batch) == 100
+    assert batch.ints[-1, 0] == 99
+    assert batch.ints[:, 0].tolist() == list(range(100 - len(batch), 100))
+
+
+def test_ring_under_a_concurrent_producer_is_ordered_and_accounted():
+    ring = TelemetryRing(capacity=256)
+    r = ring.reader()
+    n = 20000
+
+    def produce():
+        for k in range(n):
+            ints, floats = ring.slot()
+            ints[0] = k
+            floats[:] = k
+            ring.commit()
+
+    th = threading.Thread(target=produce)
+    th.start()
+    seen, dropped = [], 0
+    while th.is_alive() or r.pending():
+        batch = r.read()
+        dropped += batch.dropped
+        seen.extend(batch.ints[:, 0].tolist())
+        # no torn row: the float columns match the int column they were written with
+        assert np.all(batch.floats[:, 0] == batch.ints[:, 0])
+    th.join()
+    assert seen == sorted(seen) and len(seen) + dropped == n
+
+
+def test_latest_box_gives_newest_once():
+    box = LatestBox()
+    assert box.take() is None
+    box.put(1)
+    box.put(2)
+    assert box.take() == 2
+    assert box.take() is None
+    box.put(3)
+    assert box.take() == 3 and box.peek() == 3
+
+
+def test_event_ring_broadcasts_and_counts_losses():
+    ev = EventRing(maxlen=4)
+    a = ev.cursor()
+    ev.put("x")
+    b = ev.cursor(from_start=False)
+    for k in range(6):
+        ev.put(k)
+    assert b.read() == [2, 3, 4, 5] and b.dropped_total == 2
+    assert a.read() == [2, 3, 4, 5] and a.dropped_total == 3
+    assert a.read() == []
