@@ -1,0 +1,189 @@
+"""The fixed-rate scheduler: absolute monotonic deadlines, sleep then spin, overrun policy.
+
+After ros2_control's controller manager: each tick runs the caller's read → update → write with
+the measured period; late ticks are counted, the schedule skips ahead instead of bursting, and
+a run of overruns trips a fault. SCHED_FIFO and locked memory are requested when permitted
+(SPEC §8: plain sleeps spike 1.5–4.5 ms; FIFO + sleep-then-spin holds 1 kHz within ≈80 µs).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+def request_realtime(priority: int = 80, lock_memory: bool = True) -> str:
+    """Ask for SCHED_FIFO and mlockall; return a sentence saying what we got."""
+    got = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        got.append(f"SCHED_FIFO priority {priority}")
+    except (PermissionError, OSError, AttributeError) as exc:
+        got.append(f"SCHED_OTHER (SCHED_FIFO refused: {exc.__class__.__name__})")
+    if lock_memory:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+                got.append("memory locked")
+            else:
+                got.append(f"memory not locked (errno {ctypes.get_errno()})")
+        except OSError:
+            got.append("memory not locked (no libc)")
+    return ", ".join(got)
+
+
+def drop_realtime() -> None:
+    """Return the calling thread to SCHED_OTHER (used by helper threads and at shutdown)."""
+    with contextlib.suppress(PermissionError, OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+class TimingWindow:
+    """Lateness and compute time of the last N ticks, for p50/p99/max without allocation per tick."""
+
+    def __init__(self, size: int = 4096):
+        self.lateness_us = np.zeros(size)
+        self.compute_us = np.zeros(size)
+        self.n = 0
+        self.size = size
+        self.max_lateness_us = 0.0
+        self.max_compute_us = 0.0
+
+    def add(self, lateness_us: float, compute_us: float) -> None:
+        i = self.n % self.size
+        self.lateness_us[i] = lateness_us
+        self.compute_us[i] = compute_us
+        self.n += 1
+        if lateness_us > self.max_lateness_us:
+            self.max_lateness_us = lateness_us
+        if compute_us > self.max_compute_us:
+            self.max_compute_us = compute_us
+
+    def stats(self) -> dict[str, float]:
+        k = min(self.n, self.size)
+        if k == 0:
+            return {f"{a}_{b}_us": 0.0 for a in ("lateness", "compute") for b in ("p50", "p99", "max")}
+        lat, comp = self.lateness_us[:k], self.compute_us[:k]
+        p_lat = np.percentile(lat, [50, 99])
+        p_comp = np.percentile(comp, [50, 99])
+        return {
+            "lateness_p50_us": float(p_lat[0]),
+            "lateness_p99_us": float(p_lat[1]),
+            "lateness_max_us": float(self.max_lateness_us),
+            "compute_p50_us": float(p_comp[0]),
+            "compute_p99_us": float(p_comp[1]),
+            "compute_max_us": float(self.max_compute_us),
+        }
+
+
+@dataclass
+class TickInfo:
+    """What the scheduler tells each tick."""
+
+    tick: int
+    deadline_ns: int  # monotonic
+    start_ns: int  # monotonic, when the tick actually started
+    period_s: float  # measured since the previous tick's start
+    lateness_us: float
+    missed_deadlines: int
+
+
+@dataclass
+class LoopResult:
+    ticks: int = 0
+    missed_deadlines: int = 0
+    overrun_fault: bool = False
+    realtime: str = ""
+    timing: TimingWindow = field(default_factory=TimingWindow)
+
+
+class FixedRateLoop:
+    """Runs ``tick(info)`` at ``rate_hz`` until ``stop`` is set or ``max_ticks`` ran.
+
+    ``tick`` returns nothing; its compute time is measured here. ``on_overrun_fault`` is called
+    once when ``overrun_fault_count`` consecutive ticks overran.
+    """
+
+    def __init__(
+        self,
+        rate_hz: float,
+        *,
+        spin_margin_s: float = 0.0005,
+        overrun_fault_count: int = 25,
+        realtime: bool = True,
+        fifo_priority: int = 80,
+    ):
+        if not rate_hz > 0:
+            raise ValueError("rate_hz: must be positive")
+        self.rate_hz = float(rate_hz)
+        self.period_ns = round(1e9 / rate_hz)
+        self.spin_margin_ns = int(spin_margin_s * 1e9)
+        self.overrun_fault_count = overrun_fault_count
+        self.realtime = realtime
+        self.fifo_priority = fifo_priority
+        self.result = LoopResult()
+
+    def run(
+        self,
+        tick: Callable[[TickInfo], None],
+        stop: threading.Event,
+        max_ticks: int | None = None,
+        on_overrun_fault: Callable[[int], None] | None = None,
+    ) -> LoopResult:
+        res = self.result
+        res.realtime = request_realtime(self.fifo_priority) if self.realtime else "SCHED_OTHER (not requested)"
+        # Threads that log and publish hold the GIL for at most this long before the loop gets it back.
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(1e-4)
+        clock = time.monotonic_ns
+        period = self.period_ns
+        start = clock()
+        k = 0
+        prev_start = start - period
+        consecutive = 0
+        try:
+            while not stop.is_set() and (max_ticks is None or res.ticks < max_ticks):
+                deadline = start + k * period
+                now = clock()
+                remaining = deadline - now - self.spin_margin_ns
+                if remaining > 0:
+                    time.sleep(remaining * 1e-9)
+                while clock() < deadline:
+                    pass
+                t0 = clock()
+                lateness_us = (t0 - deadline) / 1e3
+                info = TickInfo(res.ticks, deadline, t0, (t0 - prev_start) * 1e-9, lateness_us, res.missed_deadlines)
+                prev_start = t0
+                tick(info)
+                t1 = clock()
+                res.timing.add(lateness_us, (t1 - t0) / 1e3)
+                res.ticks += 1
+                next_deadline = deadline + period
+                if t1 > next_deadline:
+                    # Overrun: count the deadlines we missed and skip ahead rather than burst.
+                    skipped = (t1 - deadline) // period
+                    res.missed_deadlines += int(skipped)
+                    k += int(skipped) + 1
+                    consecutive += 1
+                    if consecutive == self.overrun_fault_count and on_overrun_fault is not None:
+                        res.overrun_fault = True
+                        on_overrun_fault(consecutive)
+                else:
+                    k += 1
+                    consecutive = 0
+        finally:
+            sys.setswitchinterval(old_switch)
+            if self.realtime:
+                drop_realtime()
+        return res
