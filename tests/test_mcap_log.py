@@ -1,0 +1,217 @@
+"""MCAP recorder, batch writer and reader: every tick in, schemas that validate, FrameTransforms."""
+
+import json
+
+import jsonschema
+import msgspec
+import numpy as np
+import pytest
+
+from stewart_rt import kinematics as kin
+from stewart_rt import messages as m
+from stewart_rt.geometry import platform_from_mapping
+from stewart_rt.handoff import EventRing, TelemetryRing
+from stewart_rt.mcap_log import (
+    TELEMETRY_TOPICS,
+    TF_SCHEMA_NAME,
+    TF_TOPIC,
+    LogError,
+    McapRecorder,
+    _row_records,
+    demo_rows,
+    find_segments,
+    platform_mapping,
+    quaternion_from_euler,
+    read_log,
+    write_run,
+)
+
+
+def feed(ring, ints, floats):
+    for k in range(len(ints)):
+        i, f = ring.slot()
+        i[:] = ints[k]
+        f[:] = floats[k]
+        ring.commit()
+
+
+def quat_to_matrix(q):
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def test_recorder_logs_every_ring_row_on_every_channel(tmp_path, rotary):
+    n = 600
+    ring, events = TelemetryRing(1024), EventRing()
+    ints, floats = demo_rows(rotary, n)
+    path = tmp_path / "run.mcap"
+    rec = McapRecorder(path, ring.reader(), events.cursor(), {"version": "test"}, platform=rotary).start()
+    feed(ring, ints[:300], floats[:300])
+    events.put(m.Event(stamp_ns=int(ints[300, 1]), tick=300, kind="rejection", message="bad", reason="stale"))
+    feed(ring, ints[300:], floats[300:])
+    report = rec.stop()
+    assert report.error is None and report.paths == [path]
+
+    log = read_log(path)
+    assert not log.truncated and log.warnings == []
+    for topic in TELEMETRY_TOPICS:
+        assert len(log.topic(topic)) == n, topic
+        assert [msg.data["tick"] for msg in log.topic(topic)] == list(range(n))
+    assert [e.data["reason"] for e in log.topic("/events")] == ["stale"]
+    stats = log.final_stats()
+    assert stats["final"] and stats["rows_logged"] == n and stats["rows_dropped"] == 0 and stats["tick_gaps"] == 0
+    assert log.metadata["stewart-rt"]["version"] == "test"
+    assert json.loads(log.metadata["log_stats"]["rows_logged"]) == n
+    assert report.messages == log.message_count
+
+
+def test_every_message_validates_against_its_channel_schema(tmp_path, rotary):
+    ints, floats = demo_rows(rotary, 200)
+    status = m.Status(
+        stamp_ns=int(ints[0, 1]),
+        name="stewart",
+        state="running",
+        controller="pb-sismc",
+        backend="sim",
+        closed_loop=True,
+        feedback="sim",
+        realtime="none",
+        rate_hz=1000.0,
+    )
+    event = m.Event(stamp_ns=int(ints[5, 1]), tick=5, kind="estop", message="button")
+    write_run(tmp_path / "a.mcap", ints, floats, [event], {"k": "v"}, platform=rotary, status=[status])
+    log = read_log(tmp_path / "a.mcap")
+    assert set(log.messages) >= {*TELEMETRY_TOPICS, "/status", "/events", "/log_stats", TF_TOPIC}
+    checked = 0
+    for topic, msgs in log.messages.items():
+        _name, schema = log.schemas[topic]
+        validator = jsonschema.Draft202012Validator(schema)
+        for msg in msgs:
+            validator.validate(msg.data)
+            checked += 1
+    assert checked == log.message_count
+    assert log.schemas[TF_TOPIC][0] == TF_SCHEMA_NAME
+
+
+def test_fast_row_encoding_matches_the_message_structs(rotary):
+    ints, floats = demo_rows(rotary, 20)
+    floats[3, m.ROW_SLICES["pulse_widths_us"]] = np.nan  # an effort-driven tick
+    enc = msgspec.json.Encoder()
+    for k, (_tick, _stamp, channels) in enumerate(_row_records(ints, floats)):
+        reference = m.channel_messages(m.telemetry_from_row(ints[k], floats[k]))
+        assert {c: enc.encode(v) for c, v in channels.items()} == {c: enc.encode(v) for c, v in reference.items()}
+
+
+def test_frame_transforms_carry_the_pose_with_h0_and_a_unit_quaternion(tmp_path, rotary):
+    ints, floats = demo_rows(rotary, 1, with_measured_pose=True)
+    pose = np.array([0.003, -0.002, 0.004, 0.05, -0.04, 0.1])
+    floats[0, m.ROW_SLICES["measured_pose"]] = pose
+    floats[0, m.ROW_SLICES["q_measured"]] = kin.servo_angles(rotary, pose).angles_rad
+    write_run(tmp_path / "tf.mcap", ints, floats, platform=rotary)
+    tfs = {t.data["child_frame_id"]: t.data for t in read_log(tmp_path / "tf.mcap").topic(TF_TOPIC)}
+    assert set(tfs) == {"platform", "platform_desired", *(f"leg{i}" for i in range(1, 7))}
+    plat = tfs["platform"]
+    assert plat["parent_frame_id"] == "base"
+    stamp = int(ints[0, 1])
+    assert plat["timestamp"] == {"sec": stamp // 10**9, "nsec": stamp % 10**9}
+    t = plat["translation"]
+    assert [t["x"], t["y"], t["z"]] == pytest.approx([0.003, -0.002, 0.004 + rotary.home_height_m])
+    r = plat["rotation"]
+    q = [r["x"], r["y"], r["z"], r["w"]]
+    assert np.linalg.norm(q) == pytest.approx(1.0)
+    np.testing.assert_allclose(quat_to_matrix(q), kin.rotation_matrix(*pose[3:]), atol=1e-12)
+    # Each leg frame sits on the arm tip with z along the rod to the platform joint.
+    tips = kin.arm_tips(rotary, kin.servo_angles(rotary, pose).angles_rad)
+    joints = kin.platform_points(rotary, pose)
+    for i in range(6):
+        leg = tfs[f"leg{i + 1}"]
+        origin = [leg["translation"][a] for a in "xyz"]
+        np.testing.assert_allclose(origin, tips[i], atol=1e-12)
+        z_axis = quat_to_matrix([leg["rotation"][a] for a in "xyzw"])[:, 2]
+        rod = joints[i] - tips[i]
+        np.testing.assert_allclose(z_axis, rod / np.linalg.norm(rod), atol=1e-12)
+
+
+def test_quaternion_of_a_pure_yaw():
+    np.testing.assert_allclose(quaternion_from_euler(0.0, 0.0, np.pi / 2), [0, 0, np.sqrt(0.5), np.sqrt(0.5)])
+
+
+def test_platform_pose_without_a_pose_sensor_comes_from_forward_kinematics(tmp_path, rotary):
+    ints, floats = demo_rows(rotary, 1)  # measured_pose is NaN, q_measured is set
+    q = floats[0, m.ROW_SLICES["q_measured"]]
+    write_run(tmp_path / "fk.mcap", ints, floats, platform=rotary)
+    tfs = read_log(tmp_path / "fk.mcap").topic(TF_TOPIC)
+    plat = next(t.data for t in tfs if t.data["child_frame_id"] == "platform")
+    pose = kin.forward_from_servo_angles(rotary, q).pose
+    assert plat["translation"]["z"] == pytest.approx(pose[2] + rotary.home_height_m, abs=1e-9)
+
+
+def test_ring_overflow_is_counted_in_the_log(tmp_path, rotary):
+    ring = TelemetryRing(64)
+    reader = ring.reader()
+    ints, floats = demo_rows(rotary, 300, with_measured_pose=True)
+    rec = McapRecorder(tmp_path / "o.mcap", reader, None, {}, platform=None)
+    feed(ring, ints, floats)  # before the recorder thread ever runs: the ring laps it
+    rec.start()
+    rec.stop()
+    log = read_log(tmp_path / "o.mcap")
+    stats = log.final_stats()
+    logged = len(log.topic("/timing"))
+    assert stats["rows_dropped"] > 0
+    assert logged + stats["rows_dropped"] == 300 == stats["last_tick"] + 1
+    assert log.topic("/timing")[-1].data["tick"] == 299
+
+
+def test_rotation_by_recorded_duration(tmp_path, rotary):
+    ring = TelemetryRing(4096)
+    ints, floats = demo_rows(rotary, 2500, rate_hz=1000.0, with_measured_pose=True)
+    rec = McapRecorder(tmp_path / "run.mcap", ring.reader(), None, {}, rotate_duration_s=1.0).start()
+    feed(ring, ints, floats)
+    report = rec.stop()
+    names = [p.name for p in report.paths]
+    assert len(names) == 3 and names == sorted(names)
+    assert all(n.startswith("run_") and n.endswith(f"_{i:03d}.mcap") for i, n in enumerate(names))
+    assert find_segments(tmp_path / "run.mcap") == report.paths
+    per_file = [[msg.data["tick"] for msg in read_log(p).topic("/timing")] for p in report.paths]
+    assert [len(t) for t in per_file] == [1000, 1000, 500]
+    assert [t for ticks in per_file for t in ticks] == list(range(2500))
+    whole = read_log(report.paths)
+    assert len(whole.topic("/error")) == 2500
+
+
+def test_rotation_by_size(tmp_path, rotary):
+    ints, floats = demo_rows(rotary, 1500, with_measured_pose=True)
+    ring = TelemetryRing(2048)
+    rec = McapRecorder(tmp_path / "s.mcap", ring.reader(), None, {}, chunk_size=8192, rotate_size_bytes=65536).start()
+    feed(ring, ints, floats)
+    report = rec.stop()
+    assert len(report.paths) >= 3
+    assert all(p.stat().st_size < 65536 + 3 * 8192 for p in report.paths[:-1])
+    assert [msg.data["tick"] for msg in read_log(report.paths).topic("/effort")] == list(range(1500))
+
+
+def test_platform_metadata_rebuilds_the_platform(tmp_path, rotary, thesis):
+    for plat in (rotary, thesis):
+        again = platform_from_mapping(platform_mapping(plat))
+        np.testing.assert_allclose(again.base_anchors, plat.base_anchors, atol=1e-12)
+        np.testing.assert_allclose(again.platform_anchors, plat.platform_anchors, atol=1e-12)
+        np.testing.assert_allclose(again.servo_beta_rad, plat.servo_beta_rad, atol=1e-12)
+        assert again.home_height_m == plat.home_height_m and again.calibration == plat.calibration
+    ints, floats = demo_rows(rotary, 3)
+    write_run(tmp_path / "p.mcap", ints, floats, platform=rotary)
+    assert read_log(tmp_path / "p.mcap").platform().home_height_m == rotary.home_height_m
+
+
+def test_reading_something_that_is_not_a_log_names_the_problem(tmp_path):
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("hello, not an mcap file\n")
+    with pytest.raises(LogError, match="not an MCAP file"):
+        read_log(bad)
+    with pytest.raises(LogError, match="no such file"):
+        read_log(tmp_path / "missing.mcap")
