@@ -1,0 +1,32 @@
+"""sim_plant: an independent physics model of the Stewart platforms (SPEC §4, issue 3).
+
+It shares geometry and calibration with :mod:`stewart_rt` (geometry, kinematics, pwm, config)
+and none of the controller's dynamics, so a modelling error cannot hide on both sides.
+"""
+
+from .bodies import Payload
+from .disturbances import (
+    AxialForce,
+    MatchedSinusoid,
+    probe_contact_force_n,
+    probe_contact_wrench,
+    thesis_leg_disturbance,
+)
+from .model import PlantEnvelopeError
+from .plant import Plant, PlantState
+from .sensors import Measurement, SensorConfig, realistic_sensors
+
+__all__ = [
+    "AxialForce",
+    "MatchedSinusoid",
+    "Measurement",
+    "Payload",
+    "Plant",
+    "PlantEnvelopeError",
+    "PlantState",
+    "SensorConfig",
+    "probe_contact_force_n",
+    "probe_contact_wrench",
+    "realistic_sensors",
+    "thesis_leg_disturbance",
+]

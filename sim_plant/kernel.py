@@ -1,0 +1,438 @@
+"""Compiled hot path: the equations of :mod:`sim_plant.model` and the RK4 sub-step loop in numba.
+
+:func:`sim_plant.model.evaluate` is the readable reference; tests check that :func:`evaluate`
+here agrees with it and that whole runs agree. One call of :func:`integrate` advances one
+control step (all its sub-steps, servo pulse frames and parametric disturbances) without
+returning to Python. Envelope violations come back as status codes (``STATUS_*``) naming a leg.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+STATUS_OK = 0
+STATUS_LEG_SHORT = 1
+STATUS_LEG_LONG = 2
+STATUS_ROD_OPEN = 3
+STATUS_SERVO_SINGULAR = 4
+STATUS_NOT_FINITE = 5
+
+# Indices into the scalar parameter vector ``prm``.
+P_ROTARY = 0
+P_ARM = 1
+P_ROD = 2
+P_MASS = 3
+P_COM = 4  # 3 entries
+P_GRAVITY = 7
+P_LEG_MU = 8
+P_LEG_ML = 9
+P_LEG_LU = 10
+P_LEG_LL = 11
+P_LEG_IT = 12
+P_LMIN = 13
+P_LMAX = 14
+P_SINGULAR = 15
+PRM_SIZE = 16
+
+# Rows of the (6, 6) servo table.
+S_K, S_C, S_STALL, S_NOLOAD, S_DEADBAND, S_ARM_INERTIA = 0, 1, 2, 3, 4, 5
+
+# Matched disturbance (4, 6): offset, amplitude, ω, phase. Wrench (13,): F0 (3), M0 (3), axis (3), a, b, ω, φ.
+
+
+@njit(cache=True, nogil=True)
+def _servo_torque(angle, rate, target, k, c, db, stall, noload):  # pragma: no cover - compiled
+    e = target - angle
+    if e > db:
+        e_dz = e - db
+    elif e < -db:
+        e_dz = e + db
+    else:
+        e_dz = 0.0
+    tau = k * e_dz - c * rate
+    s = rate / noload
+    upper = max(stall * min(1.0, 1.0 - s), -stall)
+    lower = min(-stall * min(1.0, 1.0 + s), stall)
+    return min(max(tau, lower), upper)
+
+
+@njit(cache=True, nogil=True)
+def _solve_spd6(A, b, x):  # pragma: no cover - compiled
+    """Solve A x = b for a symmetric positive definite 6×6 A by Cholesky. False if not PD."""
+    Lc = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(i + 1):
+            s = A[i, j]
+            for k in range(j):
+                s -= Lc[i, k] * Lc[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                Lc[i, i] = math.sqrt(s)
+            else:
+                Lc[i, j] = s / Lc[j, j]
+    z = np.empty(6)
+    for i in range(6):
+        s = b[i]
+        for k in range(i):
+            s -= Lc[i, k] * z[k]
+        z[i] = s / Lc[i, i]
+    for i in range(5, -1, -1):
+        s = z[i]
+        for k in range(i + 1, 6):
+            s -= Lc[k, i] * x[k]
+        x[i] = s / Lc[i, i]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def evaluate(
+    y,
+    t,
+    prm,
+    base,
+    anchors,
+    beta,
+    inertia_body,
+    servo,
+    mode,
+    efforts,
+    targets,
+    dist,
+    wrench,
+    y_dot,
+    q,
+    q_dot,
+    q_ddot,
+    tau_out,
+    info,
+):  # pragma: no cover - compiled; covered by tests against sim_plant.model.evaluate
+    """ẏ at (y, t): fills y_dot, q, q_dot, q_ddot, tau_out; returns a STATUS_* code (leg in info[0])."""
+    for i in range(13):
+        if not math.isfinite(y[i]):
+            info[0] = -1
+            return STATUS_NOT_FINITE
+    qw, qx, qy, qz = y[3], y[4], y[5], y[6]
+    qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
+    R = np.empty((3, 3))
+    R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
+    R[0, 1] = 2 * (qx * qy - qw * qz)
+    R[0, 2] = 2 * (qx * qz + qw * qy)
+    R[1, 0] = 2 * (qx * qy + qw * qz)
+    R[1, 1] = 1 - 2 * (qx * qx + qz * qz)
+    R[1, 2] = 2 * (qy * qz - qw * qx)
+    R[2, 0] = 2 * (qx * qz - qw * qy)
+    R[2, 1] = 2 * (qy * qz + qw * qx)
+    R[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+    v = y[7:10]
+    w = y[10:13]
+    m = prm[P_MASS]
+    gz = -prm[P_GRAVITY]
+
+    # c = R c_b, I_O = R I_b Rᵀ
+    c = np.empty(3)
+    for r in range(3):
+        c[r] = R[r, 0] * prm[P_COM] + R[r, 1] * prm[P_COM + 1] + R[r, 2] * prm[P_COM + 2]
+    RI = np.empty((3, 3))
+    for r in range(3):
+        for k in range(3):
+            RI[r, k] = R[r, 0] * inertia_body[0, k] + R[r, 1] * inertia_body[1, k] + R[r, 2] * inertia_body[2, k]
+    IO = np.empty((3, 3))
+    for r in range(3):
+        for k in range(3):
+            IO[r, k] = RI[r, 0] * R[k, 0] + RI[r, 1] * R[k, 1] + RI[r, 2] * R[k, 2]
+
+    Mm = np.zeros((6, 6))
+    for r in range(3):
+        Mm[r, r] = m
+        for k in range(3):
+            Mm[3 + r, 3 + k] = IO[r, k]
+    # m[c]× lower-left, −m[c]× upper-right
+    Mm[3, 1] = -m * c[2]
+    Mm[3, 2] = m * c[1]
+    Mm[4, 0] = m * c[2]
+    Mm[4, 2] = -m * c[0]
+    Mm[5, 0] = -m * c[1]
+    Mm[5, 1] = m * c[0]
+    for r in range(3):
+        for k in range(3):
+            Mm[r, 3 + k] = Mm[3 + k, r]
+
+    # rhs = [m g − m ω×(ω×c), m c×g − ω×I_O ω] + W_ext
+    wc0 = w[1] * c[2] - w[2] * c[1]
+    wc1 = w[2] * c[0] - w[0] * c[2]
+    wc2 = w[0] * c[1] - w[1] * c[0]
+    Iw0 = IO[0, 0] * w[0] + IO[0, 1] * w[1] + IO[0, 2] * w[2]
+    Iw1 = IO[1, 0] * w[0] + IO[1, 1] * w[1] + IO[1, 2] * w[2]
+    Iw2 = IO[2, 0] * w[0] + IO[2, 1] * w[1] + IO[2, 2] * w[2]
+    rhs = np.empty(6)
+    rhs[0] = -m * (w[1] * wc2 - w[2] * wc1)
+    rhs[1] = -m * (w[2] * wc0 - w[0] * wc2)
+    rhs[2] = m * gz - m * (w[0] * wc1 - w[1] * wc0)
+    rhs[3] = m * (c[1] * gz) - (w[1] * Iw2 - w[2] * Iw1)
+    rhs[4] = m * (-c[0] * gz) - (w[2] * Iw0 - w[0] * Iw2)
+    rhs[5] = -(w[0] * Iw1 - w[1] * Iw0)
+
+    # External wrench: constant part plus a force along a body axis (probe contact).
+    mag = wrench[9] + wrench[10] * math.sin(wrench[11] * t + wrench[12])
+    for r in range(3):
+        rhs[r] += wrench[r] + mag * (R[r, 0] * wrench[6] + R[r, 1] * wrench[7] + R[r, 2] * wrench[8])
+        rhs[3 + r] += wrench[3 + r]
+
+    rotary = prm[P_ROTARY] > 0.5
+    rows = np.empty((6, 6))
+    bias = np.empty(6)
+    rp = np.empty(3)
+    Pd = np.empty(3)
+    Pb = np.empty(3)
+    d = np.empty(3)
+    for i in range(6):
+        for r in range(3):
+            rp[r] = R[r, 0] * anchors[i, 0] + R[r, 1] * anchors[i, 1] + R[r, 2] * anchors[i, 2]
+        wr0 = w[1] * rp[2] - w[2] * rp[1]
+        wr1 = w[2] * rp[0] - w[0] * rp[2]
+        wr2 = w[0] * rp[1] - w[1] * rp[0]
+        Pd[0] = v[0] + wr0
+        Pd[1] = v[1] + wr1
+        Pd[2] = v[2] + wr2
+        Pb[0] = w[1] * wr2 - w[2] * wr1
+        Pb[1] = w[2] * wr0 - w[0] * wr2
+        Pb[2] = w[0] * wr1 - w[1] * wr0
+        for r in range(3):
+            d[r] = y[r] + rp[r] - base[i, r]
+        dist_i = dist[0, i] + dist[1, i] * math.sin(dist[2, i] * t + dist[3, i])
+        if not rotary:
+            length = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            if length < prm[P_LMIN]:
+                info[0] = i
+                return STATUS_LEG_SHORT
+            if length > prm[P_LMAX]:
+                info[0] = i
+                return STATUS_LEG_LONG
+            u0, u1, u2 = d[0] / length, d[1] / length, d[2] / length
+            rows[i, 0] = u0
+            rows[i, 1] = u1
+            rows[i, 2] = u2
+            rows[i, 3] = rp[1] * u2 - rp[2] * u1
+            rows[i, 4] = rp[2] * u0 - rp[0] * u2
+            rows[i, 5] = rp[0] * u1 - rp[1] * u0
+            l_dot = u0 * Pd[0] + u1 * Pd[1] + u2 * Pd[2]
+            tau = efforts[i] if mode == 1 else 0.0
+            tau_out[i] = tau
+            f = tau + dist_i
+            for k in range(6):
+                rhs[k] += rows[i, k] * f
+            pd2 = Pd[0] * Pd[0] + Pd[1] * Pd[1] + Pd[2] * Pd[2]
+            bias[i] = (pd2 - l_dot * l_dot) / length + u0 * Pb[0] + u1 * Pb[1] + u2 * Pb[2]
+            q[i] = length
+            q_dot[i] = l_dot
+            mu = prm[P_LEG_MU]
+            ml = prm[P_LEG_ML]
+            if mu > 0.0 or ml > 0.0:
+                Lu = prm[P_LEG_LU]
+                Ll = prm[P_LEG_LL]
+                ud0 = (Pd[0] - u0 * l_dot) / length
+                ud1 = (Pd[1] - u1 * l_dot) / length
+                ud2 = (Pd[2] - u2 * l_dot) / length
+                Jl = ml * Ll * Ll + mu * (length - Lu) ** 2 + prm[P_LEG_IT]
+                Jp = 2.0 * mu * (length - Lu)
+                ud2s = ud0 * ud0 + ud1 * ud1 + ud2 * ud2
+                a_rad = (mu * length - 0.5 * Jp) * ud2s
+                a_tan = (Jp - 2.0 * Jl / length) * (l_dot / length)
+                gu = gz * u2
+                wl = (ml * Ll + mu * (length - Lu)) / length
+                uu = (u0, u1, u2)
+                ud = (ud0, ud1, ud2)
+                gv = (0.0, 0.0, gz)
+                MP = np.empty((3, 3))
+                aJ = Jl / (length * length)
+                for r in range(3):
+                    for k in range(3):
+                        MP[r, k] = (mu - aJ) * uu[r] * uu[k] + (aJ if r == k else 0.0)
+                F = np.empty(3)
+                for r in range(3):
+                    cP = uu[r] * a_rad + a_tan * ud[r]
+                    Fg = mu * gu * uu[r] + wl * (gv[r] - gu * uu[r])
+                    F[r] = Fg - cP - (MP[r, 0] * Pb[0] + MP[r, 1] * Pb[1] + MP[r, 2] * Pb[2])
+                # G = [I, −[rp]×]: Gᵀ F = [F, rp × F]; Gᵀ M_P G assembled blockwise.
+                rhs[0] += F[0]
+                rhs[1] += F[1]
+                rhs[2] += F[2]
+                rhs[3] += rp[1] * F[2] - rp[2] * F[1]
+                rhs[4] += rp[2] * F[0] - rp[0] * F[2]
+                rhs[5] += rp[0] * F[1] - rp[1] * F[0]
+                G = np.zeros((3, 6))
+                G[0, 0] = 1.0
+                G[1, 1] = 1.0
+                G[2, 2] = 1.0
+                G[0, 4] = rp[2]
+                G[0, 5] = -rp[1]
+                G[1, 3] = -rp[2]
+                G[1, 5] = rp[0]
+                G[2, 3] = rp[1]
+                G[2, 4] = -rp[0]
+                MG = np.empty((3, 6))
+                for r in range(3):
+                    for k in range(6):
+                        MG[r, k] = MP[r, 0] * G[0, k] + MP[r, 1] * G[1, k] + MP[r, 2] * G[2, k]
+                for r in range(6):
+                    for k in range(6):
+                        Mm[r, k] += G[0, r] * MG[0, k] + G[1, r] * MG[1, k] + G[2, r] * MG[2, k]
+        else:
+            r_m = prm[P_ARM]
+            S = prm[P_ROD]
+            L = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - S * S + r_m * r_m
+            cb, sb = math.cos(beta[i]), math.sin(beta[i])
+            Mc = 2.0 * r_m * d[2]
+            Nc = 2.0 * r_m * (cb * d[0] + sb * d[1])
+            ratio = L / math.sqrt(Mc * Mc + Nc * Nc)
+            if not abs(ratio) <= 1.0:
+                info[0] = i
+                return STATUS_ROD_OPEN
+            alpha = math.asin(ratio) - math.atan2(Nc, Mc)  # eq. 2.43
+            ca, sa = math.cos(alpha), math.sin(alpha)
+            n0 = d[0] - r_m * ca * cb
+            n1 = d[1] - r_m * ca * sb
+            n2 = d[2] - r_m * sa
+            t0, t1, t2 = -r_m * sa * cb, -r_m * sa * sb, r_m * ca
+            nt = n0 * t0 + n1 * t1 + n2 * t2
+            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            if not abs(nt) > prm[P_SINGULAR] * nn * r_m:
+                info[0] = i
+                return STATUS_SERVO_SINGULAR
+            rows[i, 0] = n0 / nt
+            rows[i, 1] = n1 / nt
+            rows[i, 2] = n2 / nt
+            rows[i, 3] = (rp[1] * n2 - rp[2] * n1) / nt
+            rows[i, 4] = (rp[2] * n0 - rp[0] * n2) / nt
+            rows[i, 5] = (rp[0] * n1 - rp[1] * n0) / nt
+            a_dot = (n0 * Pd[0] + n1 * Pd[1] + n2 * Pd[2]) / nt
+            nd0, nd1, nd2 = Pd[0] - t0 * a_dot, Pd[1] - t1 * a_dot, Pd[2] - t2 * a_dot
+            ntp = -r_m * (n0 * ca * cb + n1 * ca * sb + n2 * sa)
+            bias[i] = (nd0 * nd0 + nd1 * nd1 + nd2 * nd2 + n0 * Pb[0] + n1 * Pb[1] + n2 * Pb[2] - ntp * a_dot**2) / nt
+            q[i] = alpha
+            q_dot[i] = a_dot
+            if mode == 2:
+                tau = _servo_torque(
+                    alpha, a_dot, targets[i], servo[S_K, i], servo[S_C, i], servo[S_DEADBAND, i],
+                    servo[S_STALL, i], servo[S_NOLOAD, i],
+                )  # fmt: skip
+            elif mode == 1:
+                tau = efforts[i]
+            else:
+                tau = 0.0
+            tau_out[i] = tau
+            Ia = servo[S_ARM_INERTIA, i]
+            f = tau + dist_i - Ia * bias[i]
+            for k in range(6):
+                rhs[k] += rows[i, k] * f
+                for j in range(6):
+                    Mm[k, j] += Ia * rows[i, k] * rows[i, j]
+
+    xi_dot = np.empty(6)
+    if not _solve_spd6(Mm, rhs, xi_dot):
+        info[0] = -1
+        return STATUS_NOT_FINITE
+    y_dot[0] = v[0]
+    y_dot[1] = v[1]
+    y_dot[2] = v[2]
+    y_dot[3] = -0.5 * (w[0] * y[4] + w[1] * y[5] + w[2] * y[6])
+    y_dot[4] = 0.5 * (y[3] * w[0] + w[1] * y[6] - w[2] * y[5])
+    y_dot[5] = 0.5 * (y[3] * w[1] + w[2] * y[4] - w[0] * y[6])
+    y_dot[6] = 0.5 * (y[3] * w[2] + w[0] * y[5] - w[1] * y[4])
+    for k in range(6):
+        y_dot[7 + k] = xi_dot[k]
+    for i in range(6):
+        s = bias[i]
+        for k in range(6):
+            s += rows[i, k] * xi_dot[k]
+        q_ddot[i] = s
+    return STATUS_OK
+
+
+@njit(cache=True, nogil=True)
+def integrate(
+    y,
+    t0,
+    h,
+    n_sub,
+    prm,
+    base,
+    anchors,
+    beta,
+    inertia_body,
+    servo,
+    mode,
+    efforts,
+    targets,
+    pending,
+    frame,
+    dist,
+    wrench,
+    q,
+    q_dot,
+    q_ddot,
+    tau_out,
+    info,
+):  # pragma: no cover - compiled; covered by tests against the numpy engine
+    """Advance y in place by n_sub RK4 sub-steps of length h from time t0.
+
+    Servo targets latch from ``pending`` at pulse frames: frame = [next frame time, period].
+    On a violation y keeps the last good sub-step; info = [leg, sub-steps done]. Returns STATUS_*.
+    After success q, q_dot, q_ddot, tau_out describe the final state.
+    """
+    k1 = np.empty(13)
+    k2 = np.empty(13)
+    k3 = np.empty(13)
+    k4 = np.empty(13)
+    tmp = np.empty(13)
+    t = t0
+    for step in range(n_sub):
+        if mode == 2 and t >= frame[0] - 1e-12:
+            for i in range(6):
+                targets[i] = pending[i]
+            while frame[0] <= t + 1e-12:
+                frame[0] += frame[1]
+        st = evaluate(y, t, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets, dist, wrench,
+                      k1, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
+        if st != STATUS_OK:
+            info[1] = step
+            return st
+        for j in range(13):
+            tmp[j] = y[j] + 0.5 * h * k1[j]
+        st = evaluate(tmp, t + 0.5 * h, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets,
+                      dist, wrench, k2, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
+        if st != STATUS_OK:
+            info[1] = step
+            return st
+        for j in range(13):
+            tmp[j] = y[j] + 0.5 * h * k2[j]
+        st = evaluate(tmp, t + 0.5 * h, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets,
+                      dist, wrench, k3, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
+        if st != STATUS_OK:
+            info[1] = step
+            return st
+        for j in range(13):
+            tmp[j] = y[j] + h * k3[j]
+        st = evaluate(tmp, t + h, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets,
+                      dist, wrench, k4, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
+        if st != STATUS_OK:
+            info[1] = step
+            return st
+        for j in range(13):
+            tmp[j] = y[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        qn = math.sqrt(tmp[3] * tmp[3] + tmp[4] * tmp[4] + tmp[5] * tmp[5] + tmp[6] * tmp[6])
+        for j in range(3, 7):
+            tmp[j] /= qn
+        for j in range(13):
+            y[j] = tmp[j]
+        t = t0 + (step + 1) * h
+    # Describe (and check) the final state; targets latch at the next sub-step, after any new command.
+    st = evaluate(y, t, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets, dist, wrench,
+                  k1, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
+    info[1] = n_sub
+    return st
