@@ -456,7 +456,7 @@ class LogWriter:
         if rotate_duration_s is not None and not rotate_duration_s > 0:
             raise ValueError("rotate_duration_s: must be > 0")
         self.base_path = Path(path)
-        self.metadata = {"log_format": LOG_FORMAT, **(metadata or {})}
+        self.metadata = {"log_format": LOG_FORMAT, "version": __version__, **(metadata or {})}
         self.platform = platform
         self.chunk_size = chunk_size
         self.rotate_size_bytes = rotate_size_bytes
@@ -868,6 +868,9 @@ def _read_one(path: Path, out: LogContents, decode: Callable[[bytes], Any]) -> N
     saw_footer = False
     good = 0
     with open(path, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise LogError(f"{path}: not an MCAP file")
+        f.seek(0)
         try:
             for record in StreamReader(f, validate_crcs=True).records:
                 if isinstance(record, Message):
@@ -903,7 +906,7 @@ def _read_one(path: Path, out: LogContents, decode: Callable[[bytes], Any]) -> N
         except Exception as exc:  # zstd/struct errors from a half-written chunk
             out.warnings.append(f"{path.name}: stopped at a damaged record ({type(exc).__name__}: {exc})")
     if not channels and good == 0 and size > 0 and not saw_footer:
-        raise LogError(f"{path}: not an MCAP file, or nothing in it could be recovered")
+        raise LogError(f"{path}: cut short before its first chunk was complete: nothing in it can be recovered")
     if not saw_footer:
         out.truncated = True
         out.warnings.append(

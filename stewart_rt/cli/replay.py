@@ -1,0 +1,128 @@
+"""`stewart-rt replay FILE.mcap`: a summary, to Rerun, or back onto Zenoh at the recorded timing (SPEC §7)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from stewart_rt.cli.common import CliError, print_json
+
+
+def register(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "files", nargs="+", metavar="FILE.mcap", help="a log, or its rotated segments (a missing base name finds them)"
+    )
+    p.add_argument("--summary", action="store_true", help="describe the run (the default with no --to)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--to", choices=("rerun", "zenoh"), help="replay to a Rerun viewer/.rrd or onto Zenoh")
+    p.add_argument(
+        "--speed", type=float, metavar="X", help="replay speed factor (zenoh default 1; rerun: as fast as possible)"
+    )
+    p.add_argument("--rrd", metavar="FILE.rrd", help="with --to rerun: write an .rrd instead of spawning a viewer")
+    p.add_argument("--rerun", metavar="spawn|connect[=ADDR]", default="spawn", help="with --to rerun: viewer target")
+    p.add_argument("--setpoints", action="store_true", help="with --to zenoh: republish the recorded setpoints")
+    p.add_argument("--name", default=None, help="with --to zenoh: keys under stewart/<name>/ (default: the log's)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    p.add_argument("--zenoh-config", metavar="FILE", help="full Zenoh JSON5 config")
+
+
+def _files(args: argparse.Namespace) -> list[Path]:
+    from stewart_rt.mcap_log import find_segments
+
+    out: list[Path] = []
+    for f in args.files:
+        found = find_segments(f)
+        if not found:
+            raise CliError(f"{f}: no such file (and no rotated segments {Path(f).stem}_*.mcap beside it)")
+        out.extend(found)
+    return out
+
+
+def _read(args: argparse.Namespace):
+    from stewart_rt.mcap_log import LogError, read_log
+
+    try:
+        log = read_log(_files(args), warn=False)
+    except LogError as exc:
+        raise CliError(str(exc)) from None
+    for w in log.warnings:
+        print(f"stewart-rt replay: warning: {w}", file=sys.stderr)
+    if not log.topic("/timing") and args.to is not None:
+        raise CliError("the log holds no telemetry to replay")
+    return log
+
+
+def open_zenoh_session(args: argparse.Namespace):
+    """A Zenoh peer on loopback with multicast scouting off, plus any --connect/--listen endpoints."""
+    import zenoh
+
+    try:
+        if args.zenoh_config:
+            conf = zenoh.Config.from_file(args.zenoh_config)
+        else:
+            conf = zenoh.Config()
+            conf.insert_json5("mode", json.dumps("peer"))
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            conf.insert_json5("listen/endpoints", json.dumps(args.listen or ["tcp/127.0.0.1:0"]))
+            if args.connect:
+                conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+        return zenoh.open(conf)
+    except Exception as exc:  # zenoh raises its own ZError for bad endpoints and files
+        raise CliError(f"cannot open a Zenoh session: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.speed is not None and not args.speed > 0:
+        raise CliError("--speed: must be positive")
+    if args.to != "rerun" and args.rrd:
+        raise CliError("--rrd: only with --to rerun")
+    if args.to != "zenoh" and args.setpoints:
+        raise CliError("--setpoints: only with --to zenoh")
+    if args.rrd and not args.rrd.endswith(".rrd"):
+        raise CliError(f"--rrd: expected a file name ending in .rrd, got {args.rrd!r}")
+    log = _read(args)
+
+    if args.to is None or args.summary:
+        from stewart_rt.replay import format_summary, summarize
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            summary = summarize(log)
+        plat = log.platform()
+        if args.json:
+            print_json(summary)
+        else:
+            print(format_summary(summary, "rad" if plat is None or plat.is_rotary else "m"))
+
+    if args.to == "rerun":
+        from stewart_rt.replay import replay_to_rerun
+
+        target = args.rrd or args.rerun
+        if not (target == "spawn" or target.startswith("connect") or target.endswith(".rrd")):
+            raise CliError(f"--rerun: expected spawn, connect[=ADDR] or FILE.rrd, got {target!r}")
+        n = replay_to_rerun(log, target, speed=args.speed)
+        print(f"stewart-rt replay: {n} ticks sent to Rerun ({target})", file=sys.stderr)
+    elif args.to == "zenoh":
+        from stewart_rt.replay import replay_to_zenoh
+
+        name = args.name or _log_name(log)
+        session = open_zenoh_session(args)
+        try:
+            n = replay_to_zenoh(log, session, name, speed=args.speed or 1.0, setpoints=args.setpoints)
+        finally:
+            session.close()
+        what = "setpoints" if args.setpoints else "messages"
+        print(f"stewart-rt replay: {n} {what} published under stewart/{name}/", file=sys.stderr)
+    return 0
+
+
+def _log_name(log) -> str:
+    meta = log.metadata.get("stewart-rt", {})
+    try:
+        return json.loads(meta["config"])["bus"]["name"]
+    except (KeyError, ValueError, TypeError):
+        return "stewart"

@@ -1,0 +1,123 @@
+"""A writer killed with SIGKILL leaves a log that the reader and `replay --summary` still read."""
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from stewart_rt.cli import main
+from stewart_rt.mcap_log import read_log
+
+# The child records a ring it feeds itself (1 kHz in bursts of ten rows), like the daemon does.
+CHILD = r"""
+import sys, time
+from stewart_rt.config import load_preset
+from stewart_rt.handoff import TelemetryRing
+from stewart_rt.mcap_log import McapRecorder, demo_rows
+path, n = sys.argv[1], int(sys.argv[2])
+platform = load_preset("rotary")
+ints, floats = demo_rows(platform, n, start_ns=time.time_ns())
+ring = TelemetryRing(4096)
+McapRecorder(path, ring.reader(), None, {"test": "crash"}, platform=platform).start()
+print("recording", flush=True)
+for k in range(n):
+    i, f = ring.slot()
+    i[:] = ints[k]
+    f[:] = floats[k]
+    ring.commit()
+    if k % 10 == 9:
+        time.sleep(0.01)
+print("fed", flush=True)
+time.sleep(120)
+"""
+
+
+def start_child(path, n):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path), str(n)], stdout=subprocess.PIPE, text=True, env=os.environ.copy()
+    )
+    return proc
+
+
+def wait_line(proc, text, timeout_s=60.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], 0.5)
+        if ready:
+            line = proc.stdout.readline()
+            if line.strip() == text:
+                return
+            if not line:
+                break
+    proc.kill()
+    pytest.fail(f"child never printed {text!r}")
+
+
+def ticks_on_disk(path):
+    try:
+        return [m.data["tick"] for m in read_log(path, warn=False).topic("/timing")]
+    except Exception:  # the first chunk is not on disk yet
+        return []
+
+
+def wait_for_ticks(path, at_least, timeout_s=30.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ticks = ticks_on_disk(path)
+        if len(ticks) >= at_least:
+            return ticks
+        time.sleep(0.05)
+    pytest.fail(f"fewer than {at_least} ticks reached the disk")
+
+
+def kill9(proc):
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    proc.stdout.close()
+
+
+def summary_json(path, capsys):
+    capsys.readouterr()
+    assert main(["replay", str(path), "--summary", "--json"]) == 0
+    captured = capsys.readouterr()
+    return json.loads(captured.out), captured.err
+
+
+def test_killed_while_idle_loses_nothing_already_recorded(tmp_path, capsys):
+    """Chunks are closed by age, so rows recorded before a quiet spell reach the disk."""
+    path = tmp_path / "idle.mcap"
+    n = 700
+    proc = start_child(path, n)
+    wait_line(proc, "fed")
+    wait_for_ticks(path, n)
+    kill9(proc)
+
+    log = read_log(path, warn=False)
+    assert log.truncated and any("cut short" in w for w in log.warnings)
+    assert [m.data["tick"] for m in log.topic("/timing")] == list(range(n))
+    summary, err = summary_json(path, capsys)
+    assert summary["truncated"] and summary["ticks"] == n and summary["ticks_missing"] == 0
+    assert not summary["log_complete"] and "cut short" in err
+
+
+def test_killed_mid_stream_keeps_every_tick_before_the_last_chunk(tmp_path, capsys):
+    path = tmp_path / "stream.mcap"
+    proc = start_child(path, 60_000)
+    wait_line(proc, "recording")
+    wait_for_ticks(path, 500)
+    kill9(proc)
+
+    with pytest.warns(RuntimeWarning, match="cut short"):
+        log = read_log(path)
+    ticks = [m.data["tick"] for m in log.topic("/timing")]
+    assert len(ticks) >= 500 and ticks == list(range(len(ticks)))  # a prefix, no holes
+    # Every channel holds the same ticks, give or take the one tick the final chunk split.
+    for topic in ("/setpoint", "/error", "/effort", "/pulses"):
+        assert abs(len(log.topic(topic)) - len(ticks)) <= 1, topic
+    summary, _ = summary_json(path, capsys)
+    assert summary["truncated"] and summary["ticks"] == len(ticks) and not summary["nothing_lost"]
