@@ -1,0 +1,69 @@
+"""Drivers: the daemon's hardware side (issue 5). ``make_driver`` picks a backend from the config.
+
+Backends: ``sim`` (the simulated plant in process), ``maestro`` (Pololu Maestro over a serial
+port), ``ssc32`` (Lynxmotion SSC-32 ASCII group moves). The board emulator
+(:mod:`drivers.emulator`) speaks the serial protocols on a pseudo-terminal.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from drivers.base import (
+    BoardError,
+    Capabilities,
+    Driver,
+    DriverConfigError,
+    DriverError,
+    DriverFault,
+    Feedback,
+    LifecycleError,
+    State,
+    backoff_delays,
+)
+from stewart_rt.config import Config
+from stewart_rt.geometry import Platform
+
+BACKENDS = ("sim", "maestro", "ssc32")
+
+
+def make_driver(config: Config, platform: Platform | None = None, *, rate_hz: float | None = None, **options: Any):
+    """The driver ``config.backend.kind`` names, for ``platform`` (default ``config.platform``).
+
+    ``rate_hz`` defaults to ``config.loop.rate_hz``; serial backends refuse a rate their wire
+    cannot carry (:class:`DriverConfigError`). ``options`` go to the backend's constructor
+    (e.g. ``multi_target=False`` for a Micro Maestro, ``plant=`` for the sim).
+    """
+    platform = config.platform if platform is None else platform
+    rate = config.loop.rate_hz if rate_hz is None else rate_hz
+    kind = config.backend.kind
+    if kind == "sim":
+        from drivers.sim import SimDriver
+
+        return SimDriver(config.backend, platform, rate, **options)
+    if kind == "maestro":
+        from drivers.maestro import MaestroDriver
+
+        options.setdefault("multi_target", getattr(config.backend, "multi_target", None))
+        return MaestroDriver(config.backend, platform, rate, **options)
+    if kind == "ssc32":
+        from drivers.ssc32 import Ssc32Driver
+
+        return Ssc32Driver(config.backend, platform, rate, **options)
+    raise DriverConfigError(f"backend.kind: unknown backend {kind!r} (expected one of {', '.join(BACKENDS)})")
+
+
+__all__ = [
+    "BACKENDS",
+    "BoardError",
+    "Capabilities",
+    "Driver",
+    "DriverConfigError",
+    "DriverError",
+    "DriverFault",
+    "Feedback",
+    "LifecycleError",
+    "State",
+    "backoff_delays",
+    "make_driver",
+]

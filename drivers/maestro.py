@@ -1,0 +1,370 @@
+"""Pololu Maestro servo controller over a serial port (issue 5; Pololu Maestro User's Guide §5).
+
+Per tick: one Set Multiple Targets (0x9F) in quarter-µs for each run of contiguous channels
+(per-channel Set Target, 0x84, on boards without 0x9F such as the Micro Maestro 6); Get Position
+(0x90) on the channels wired to the servos' potentiometers, read as analog inputs (0..1023) and
+calibrated to arm angles; Get Errors (0xA1) every ``error_poll_divider`` reads, raising
+:class:`BoardError`. Compact protocol by default; the Pololu protocol (0xAA, device number,
+command with its top bit cleared) as an option. The UART wire time of one tick's bytes sets the
+fastest loop rate this backend accepts.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from drivers.base import BoardError, Capabilities, Driver, DriverConfigError, Feedback, State
+from drivers.serial_link import SerialLink, wire_time_s
+from stewart_rt.config import BackendConfig
+from stewart_rt.geometry import Platform
+
+SET_TARGET = 0x84
+SET_SPEED = 0x87
+SET_ACCELERATION = 0x89
+GET_POSITION = 0x90
+GET_MOVING_STATE = 0x93
+SET_MULTIPLE_TARGETS = 0x9F
+GET_ERRORS = 0xA1
+GO_HOME = 0xA2
+POLOLU_START = 0xAA
+
+#: Maestro error register bits (User's Guide §4.e)
+ERROR_BITS = {
+    0: "serial signal error",
+    1: "serial overrun error",
+    2: "serial RX buffer full",
+    3: "serial CRC error",
+    4: "serial protocol error",
+    5: "serial timeout",
+    6: "script stack error",
+    7: "script call stack error",
+    8: "script program counter error",
+}
+SERIAL_PROTOCOL_ERROR = 1 << 4
+
+MAX_CHANNEL = 23  # Mini Maestro 24
+ANALOG_FULL_SCALE = 1023
+
+
+# -- frames (pure) -------------------------------------------------------------------------------
+
+
+def frame(command: int, data: bytes | list[int] = b"", protocol: str = "compact", device_number: int = 12) -> bytes:
+    """One command: compact ``cmd data…`` or Pololu ``0xAA dev (cmd & 0x7F) data…``."""
+    body = bytes(data)
+    if protocol == "compact":
+        return bytes([command]) + body
+    if protocol == "pololu":
+        return bytes([POLOLU_START, device_number, command & 0x7F]) + body
+    raise ValueError(f"protocol: must be compact or pololu, got {protocol!r}")
+
+
+def _u14(value: int) -> list[int]:
+    """A 14-bit value as two 7-bit data bytes, low first."""
+    if not 0 <= value < 1 << 14:
+        raise ValueError(f"target {value} quarter-µs is outside 0..16383")
+    return [value & 0x7F, (value >> 7) & 0x7F]
+
+
+def set_target(channel: int, target_qus: int, protocol: str = "compact", device_number: int = 12) -> bytes:
+    """Set Target (0x84): channel, target in quarter-µs (0 = stop sending pulses)."""
+    return frame(SET_TARGET, [channel, *_u14(target_qus)], protocol, device_number)
+
+
+def set_multiple_targets(
+    first_channel: int, targets_qus: list[int], protocol: str = "compact", device_number: int = 12
+) -> bytes:
+    """Set Multiple Targets (0x9F): count, first channel, then a target per contiguous channel."""
+    data = [len(targets_qus), first_channel]
+    for t in targets_qus:
+        data += _u14(t)
+    return frame(SET_MULTIPLE_TARGETS, data, protocol, device_number)
+
+
+def get_position(channel: int, protocol: str = "compact", device_number: int = 12) -> bytes:
+    """Get Position (0x90); the reply is 2 bytes, low first (quarter-µs, or 0..1023 on an analog input)."""
+    return frame(GET_POSITION, [channel], protocol, device_number)
+
+
+def get_errors(protocol: str = "compact", device_number: int = 12) -> bytes:
+    """Get Errors (0xA1); the reply is the 2-byte error register, low first. Reading clears it."""
+    return frame(GET_ERRORS, b"", protocol, device_number)
+
+
+def decode_u16(reply: bytes) -> int:
+    return reply[0] | (reply[1] << 8)
+
+
+def decode_errors(code: int) -> tuple[str, ...]:
+    """Names of the set error bits (unknown bits by number)."""
+    return tuple(ERROR_BITS.get(b, f"bit {b}") for b in range(16) if code >> b & 1)
+
+
+def quarter_us(pulse_widths_us: np.ndarray) -> list[int]:
+    """Pulse widths in µs → the Maestro's integer quarter-µs units."""
+    return [round(p * 4) for p in np.asarray(pulse_widths_us, dtype=float)]
+
+
+def contiguous_runs(channels: list[int]) -> list[list[int]]:
+    """Sorted channels split into runs of consecutive numbers (one 0x9F frame each)."""
+    runs: list[list[int]] = []
+    for ch in sorted(channels):
+        if runs and ch == runs[-1][-1] + 1:
+            runs[-1].append(ch)
+        else:
+            runs.append([ch])
+    return runs
+
+
+def target_frames(
+    channels: tuple[int, ...] | list[int],
+    targets_qus: list[int],
+    *,
+    multi_target: bool = True,
+    protocol: str = "compact",
+    device_number: int = 12,
+) -> bytes:
+    """The bytes that set every channel's target: 0x9F per contiguous run (≥ 2 channels), else 0x84."""
+    by_channel = dict(zip(channels, targets_qus, strict=True))
+    if not multi_target:
+        return b"".join(set_target(ch, by_channel[ch], protocol, device_number) for ch in channels)
+    out = b""
+    for run in contiguous_runs(list(channels)):
+        if len(run) == 1:
+            out += set_target(run[0], by_channel[run[0]], protocol, device_number)
+        else:
+            out += set_multiple_targets(run[0], [by_channel[ch] for ch in run], protocol, device_number)
+    return out
+
+
+def counts_to_pulses(
+    counts: np.ndarray, counts_at_min: float, counts_at_max: float, pulse_min_us: np.ndarray, pulse_max_us: np.ndarray
+) -> np.ndarray:
+    """Potentiometer counts → the pulse width that puts the servo there (linear, two-point calibration)."""
+    frac = (np.asarray(counts, dtype=float) - counts_at_min) / (counts_at_max - counts_at_min)
+    return pulse_min_us + frac * (pulse_max_us - pulse_min_us)
+
+
+def pulses_to_counts(
+    pulse_widths_us: np.ndarray,
+    counts_at_min: float,
+    counts_at_max: float,
+    pulse_min_us: np.ndarray,
+    pulse_max_us: np.ndarray,
+) -> np.ndarray:
+    """The inverse of :func:`counts_to_pulses`, rounded and clipped to the 10-bit ADC range."""
+    frac = (np.asarray(pulse_widths_us, dtype=float) - pulse_min_us) / (pulse_max_us - pulse_min_us)
+    counts = counts_at_min + frac * (counts_at_max - counts_at_min)
+    return np.clip(np.round(counts), 0, ANALOG_FULL_SCALE).astype(int)
+
+
+# -- driver --------------------------------------------------------------------------------------
+
+
+class MaestroDriver(Driver):
+    """A Pololu Maestro: pulses out, optional servo-pot feedback in, errors polled.
+
+    ``multi_target``: True uses 0x9F, False per-channel 0x84, None (auto) probes at configure by
+    re-sending the board's current targets with 0x9F and checking for a serial protocol error.
+    """
+
+    kind = "maestro"
+
+    def __init__(self, backend: BackendConfig, platform: Platform, rate_hz: float, *, multi_target: bool | None = None):
+        super().__init__(platform, rate_hz)
+        if not platform.is_rotary:
+            raise DriverConfigError(
+                f"backend.kind: the maestro drives RC servos; platform {platform.name!r} is not rotary"
+            )
+        if not backend.port:
+            raise DriverConfigError("backend.port: the maestro backend needs a port (e.g. /dev/maestro-cmd)")
+        if backend.protocol not in ("compact", "pololu"):
+            raise DriverConfigError(f"backend.protocol: must be compact or pololu, got {backend.protocol!r}")
+        if not 0 <= backend.device_number <= 127:
+            raise DriverConfigError(f"backend.device_number: must be 0..127, got {backend.device_number}")
+        for key in ("channels", "feedback_channels"):
+            chans = getattr(backend, key)
+            if len(set(chans)) != len(chans) or any(not 0 <= c <= MAX_CHANNEL for c in chans):
+                raise DriverConfigError(
+                    f"backend.{key}: expected distinct channel numbers 0..{MAX_CHANNEL}, got {chans}"
+                )
+        if set(backend.channels) & set(backend.feedback_channels):
+            raise DriverConfigError("backend.feedback_channels: must not reuse a servo output channel")
+        c0, c1 = backend.feedback_counts_at_pulse_min, backend.feedback_counts_at_pulse_max
+        if backend.feedback_channels and (c0 == c1 or not all(0 <= c <= ANALOG_FULL_SCALE for c in (c0, c1))):
+            raise DriverConfigError(
+                "backend.feedback_counts_at_pulse_min: the two pot calibration points must differ and lie in 0..1023"
+            )
+        self.backend = backend
+        self.channels = tuple(backend.channels)
+        self.feedback_channels = tuple(backend.feedback_channels)
+        self.multi_target = multi_target
+        self.link: SerialLink | None = None
+        self.startup_errors: tuple[str, ...] = ()
+        self._reads = 0
+        self.check_rate(multi_target is not False)
+
+    # -- wire budget ---------------------------------------------------------------------------
+
+    def _fb(self, data: bytes | list[int] = b"", command: int = 0) -> bytes:
+        return frame(command, data, self.backend.protocol, self.backend.device_number)
+
+    def tick_bytes(self, multi_target: bool | None = None) -> tuple[int, int]:
+        """(bytes sent, bytes received) in the busiest tick: targets, pot reads and an error poll."""
+        if multi_target is None:
+            multi_target = self.multi_target is not False
+        targets = target_frames(
+            self.channels,
+            [6000] * 6,
+            multi_target=multi_target,
+            protocol=self.backend.protocol,
+            device_number=self.backend.device_number,
+        )
+        sent = (
+            len(targets)
+            + len(self._fb([0], GET_POSITION)) * len(self.feedback_channels)
+            + len(self._fb(b"", GET_ERRORS))
+        )
+        received = 2 * len(self.feedback_channels) + 2
+        return sent, received
+
+    def tick_wire_time_s(self, multi_target: bool | None = None) -> float:
+        """Wire time of the busiest tick; reads count their bytes both ways (request, then reply)."""
+        sent, received = self.tick_bytes(multi_target)
+        return wire_time_s(sent + received, self.backend.baud)
+
+    @property
+    def max_rate_hz(self) -> float:
+        return 1.0 / self.tick_wire_time_s()
+
+    def check_rate(self, multi_target: bool) -> None:
+        limit = 1.0 / self.tick_wire_time_s(multi_target)
+        if self.rate_hz > limit:
+            sent, received = self.tick_bytes(multi_target)
+            raise DriverConfigError(
+                f"loop.rate_hz: {self.rate_hz:g} Hz is faster than the maestro link carries: a tick's "
+                f"{sent} + {received} bytes take {self.tick_wire_time_s(multi_target) * 1e3:.3f} ms at "
+                f"{self.backend.baud} baud, a limit of {limit:.0f} Hz (lower the rate, raise backend.baud, "
+                "or use fewer feedback channels)"
+            )
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return Capabilities(
+            measures_positions=bool(self.feedback_channels),
+            measures_pose=False,
+            accepts_effort=False,
+            accepts_pulses=True,
+        )
+
+    def _on_configure(self) -> None:
+        timeout = max(0.05, 4 * self.tick_wire_time_s(False))
+        self.link = SerialLink(
+            self.backend.port, self.backend.baud, read_timeout_s=timeout, write_timeout_s=self.backend.write_timeout_s
+        )
+        try:
+            # The first Get Errors proves the board answers and clears errors latched before we came.
+            self.startup_errors = decode_errors(self._exchange_errors())
+            if self.multi_target is None:
+                self.multi_target = self._probe_multi_target()
+                self.check_rate(self.multi_target)
+        except Exception:
+            self.link.close()
+            self.link = None
+            raise
+        self._reads = 0
+
+    def _probe_multi_target(self) -> bool:
+        """Re-send the current targets with 0x9F: a board without it flags a serial protocol error."""
+        current = []
+        for ch in self.channels:
+            self.link.send(self._fb([ch], GET_POSITION))
+            current.append(decode_u16(self.link.receive(2)))
+        self.link.send(
+            target_frames(
+                self.channels,
+                current,
+                multi_target=True,
+                protocol=self.backend.protocol,
+                device_number=self.backend.device_number,
+            )
+        )
+        return not self._exchange_errors() & SERIAL_PROTOCOL_ERROR
+
+    def _exchange_errors(self) -> int:
+        self.link.send(self._fb(b"", GET_ERRORS))
+        return decode_u16(self.link.receive(2))
+
+    def _on_cleanup(self) -> None:
+        if self.link is not None:
+            self.link.close()
+            self.link = None
+
+    # -- per tick ------------------------------------------------------------------------------
+
+    def _read(self) -> Feedback:
+        self._reads += 1
+        poll_errors = self._reads % self.backend.error_poll_divider == 0
+        request = b"".join(self._fb([ch], GET_POSITION) for ch in self.feedback_channels)
+        if poll_errors:
+            request += self._fb(b"", GET_ERRORS)
+        if not request:
+            return Feedback(time.time_ns(), None, None)
+        self.link.send(request)
+        n = len(self.feedback_channels)
+        reply = self.link.receive(2 * n + (2 if poll_errors else 0))
+        stamp = time.time_ns()
+        if poll_errors:
+            code = decode_u16(reply[2 * n :])
+            if code:
+                bits = decode_errors(code)
+                raise BoardError(f"maestro on {self.backend.port} reports: {', '.join(bits)}", code, bits)
+        if not n:
+            return Feedback(stamp, None, None)
+        counts = np.array([decode_u16(reply[2 * i : 2 * i + 2]) for i in range(n)], dtype=float)
+        return Feedback(stamp, self.counts_to_angles(counts), None)
+
+    def read_feedback_counts(self) -> np.ndarray:
+        """Raw pot readings (0..1023) in leg order, for calibration."""
+        self._expect("read_feedback_counts", State.INACTIVE, State.ACTIVE)
+        if not self.feedback_channels:
+            raise DriverConfigError("backend.feedback_channels: none configured, nothing to read")
+
+        def exchange() -> np.ndarray:
+            self.link.send(b"".join(self._fb([ch], GET_POSITION) for ch in self.feedback_channels))
+            reply = self.link.receive(2 * len(self.feedback_channels))
+            return np.array([decode_u16(reply[2 * i : 2 * i + 2]) for i in range(len(self.feedback_channels))])
+
+        return self._guarded(exchange)
+
+    def counts_to_angles(self, counts: np.ndarray) -> np.ndarray:
+        """Pot counts → pulse equivalent (two-point calibration) → arm angle (inverse of eq. 2.51)."""
+        pulses = counts_to_pulses(
+            counts,
+            self.backend.feedback_counts_at_pulse_min,
+            self.backend.feedback_counts_at_pulse_max,
+            self.mapper.pulse_min_us,
+            self.mapper.pulse_max_us,
+        )
+        return self.mapper.to_angles(pulses)
+
+    def _send_targets(self, targets_qus: list[int]) -> None:
+        self.link.send(
+            target_frames(
+                self.channels,
+                targets_qus,
+                multi_target=bool(self.multi_target),
+                protocol=self.backend.protocol,
+                device_number=self.backend.device_number,
+            )
+        )
+
+    def _write(self, pulse_widths_us: np.ndarray | None, efforts: np.ndarray | None) -> None:
+        self._send_targets(quarter_us(pulse_widths_us))
+
+    def _relax(self) -> None:
+        self._send_targets([0] * 6)  # target 0: the Maestro stops sending pulses

@@ -1,0 +1,227 @@
+"""The Maestro and SSC-32 drivers against the board emulator through real pseudo-terminals.
+
+Every test moves real bytes through a pty; loops are bounded by tick counts, never by clocks.
+"""
+
+import itertools
+import os
+import time
+
+import numpy as np
+import pytest
+
+from drivers import BoardError, DriverFault, State
+from drivers import maestro as mp
+from drivers.emulator import BoardEmulator
+from drivers.maestro import MaestroDriver
+from drivers.ssc32 import Ssc32Driver, group_move
+from stewart_rt import kinematics as kin
+from stewart_rt.config import BackendConfig
+
+BAUD = 250000
+FEEDBACK = (6, 7, 8, 9, 10, 11)
+RATE_HZ = 200.0
+POSE = np.array([0.008, -0.004, 0.006, 0.03, -0.05, 0.08])  # well inside the rotary workspace
+
+
+def maestro_backend(port, **kw):
+    return BackendConfig(kind="maestro", port=port, baud=BAUD, feedback_channels=FEEDBACK, **kw)
+
+
+def run_ticks(drv, pulses, ticks, until=None):
+    """read → write at the loop rate for a bounded number of ticks; stops early when ``until(fb)``."""
+    fb = None
+    for _ in range(ticks):
+        fb = drv.read()
+        drv.write(pulse_widths_us=pulses)
+        if until is not None and until(fb):
+            break
+        time.sleep(1.0 / RATE_HZ)
+    return fb
+
+
+@pytest.fixture
+def emulator(rotary):
+    emu = BoardEmulator("maestro", rotary, baud=BAUD, feedback_channels=FEEDBACK, record_bytes=1 << 16).start()
+    yield emu
+    emu.stop()
+
+
+def test_closed_loop_pot_feedback_follows_the_commanded_pose(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path), rotary, RATE_HZ)
+    target = kin.servo_angles(rotary, POSE).angles_rad
+    home = kin.home_servo_angles(rotary)
+    with drv:
+        assert drv.capabilities.measures_positions and not drv.capabilities.accepts_effort
+        assert drv.multi_target is True  # auto-detected: this board has 0x9F
+        start = drv.read().actuator_positions
+        np.testing.assert_allclose(start, home, atol=0.01)
+        assert np.max(np.abs(target - home)) > 0.05
+
+        pulses = drv.mapper.to_pulses(target).pulse_widths_us
+        fb = run_ticks(drv, pulses, 400, until=lambda fb: np.max(np.abs(fb.actuator_positions - target)) < 0.012)
+        # The pots read the plant: within gravity sag (stiffness) and 10-bit quantisation of the target.
+        np.testing.assert_allclose(fb.actuator_positions, target, atol=0.012)
+        truth = emulator.plant_state().actuator_positions
+        np.testing.assert_allclose(fb.actuator_positions, truth, atol=0.008)
+        np.testing.assert_allclose(emulator.targets_us(), pulses)
+    assert emulator.stats["0x9F"] > 0 and emulator.stats["0x84"] == 0
+
+
+def test_driver_sends_exactly_the_documented_bytes(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path), rotary, RATE_HZ, multi_target=True)
+    drv.configure()
+    drv.activate()
+    drv.read()
+    drv.write(pulse_widths_us=np.array([1500.0, 1500.25, 1600.0, 1400.0, 2500.0, 500.0]))
+    drv.read()  # replies only come after the targets were received
+    drv.cleanup()
+    expected = (
+        bytes([0xA1])  # configure: Get Errors (board present, stale errors cleared)
+        + b"".join(bytes([0x90, ch]) for ch in FEEDBACK)
+        + bytes([0x9F, 6, 0])
+        + b"".join(bytes([t & 0x7F, t >> 7]) for t in (6000, 6001, 6400, 5600, 10000, 2000))
+        + b"".join(bytes([0x90, ch]) for ch in FEEDBACK)
+    )
+    assert bytes(emulator.received) == expected
+
+
+def test_pololu_protocol_addresses_the_device_number(rotary):
+    with BoardEmulator("maestro", rotary, baud=BAUD, feedback_channels=FEEDBACK, device_number=5) as emu:
+        drv = MaestroDriver(
+            maestro_backend(emu.device_path, protocol="pololu", device_number=5), rotary, RATE_HZ, multi_target=True
+        )
+        with drv:
+            pulses = np.full(6, 1550.0)
+            run_ticks(drv, pulses, 3)
+            np.testing.assert_allclose(emu.targets_us(), pulses)
+        other = MaestroDriver(
+            maestro_backend(emu.device_path, protocol="pololu", device_number=6), rotary, RATE_HZ, multi_target=True
+        )
+        with pytest.raises(DriverFault, match="no reply"):
+            other.configure()  # a packet for device 6: this board stays silent
+        assert other.state is State.UNCONFIGURED
+
+
+def test_board_without_set_multiple_targets_falls_back_to_set_target(rotary):
+    with BoardEmulator("maestro", rotary, baud=BAUD, feedback_channels=FEEDBACK, multi_target=False) as emu:
+        drv = MaestroDriver(maestro_backend(emu.device_path), rotary, RATE_HZ)  # auto
+        with drv:
+            assert drv.multi_target is False
+            sent_before = emu.stats["0x84"]
+            pulses = np.array([1450.0, 1550.0, 1450.0, 1550.0, 1450.0, 1550.0])
+            run_ticks(drv, pulses, 3)
+            np.testing.assert_allclose(emu.targets_us(), pulses)
+            assert emu.stats["0x84"] >= sent_before + 6
+
+
+def test_board_error_is_raised_with_decoded_bits_then_reconnect_recovers(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path, error_poll_divider=5), rotary, RATE_HZ)
+    home = drv.home_pulses_us
+    with drv:
+        run_ticks(drv, home, 6)  # polls once, clean
+        emulator.inject_error((1 << 1) | (1 << 5))
+        with pytest.raises(BoardError) as info:
+            run_ticks(drv, home, 6)
+        assert info.value.bits == ("serial overrun error", "serial timeout")
+        assert info.value.code == 0x22
+        assert drv.state is State.ERROR
+        drv.reconnect()
+        assert drv.state is State.ACTIVE
+        run_ticks(drv, home, 6)  # the error register was cleared by the poll
+
+
+def test_protocol_error_from_garbage_is_reported(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path, error_poll_divider=1), rotary, RATE_HZ)
+    with drv:
+        drv.link.send(bytes([0x84, 0x00]) + bytes([0x90, 0x06]))  # an unfinished Set Target interrupted
+        with pytest.raises(BoardError, match="serial protocol error"):
+            for _ in range(3):
+                drv.read()
+
+
+def test_port_vanishing_faults_then_reconnect_finds_the_new_board(rotary, tmp_path):
+    link = str(tmp_path / "maestro")
+    first = BoardEmulator("maestro", rotary, baud=BAUD, feedback_channels=FEEDBACK, link=link).start()
+    drv = MaestroDriver(maestro_backend(link), rotary, RATE_HZ)
+    try:
+        drv.configure()
+        drv.activate()
+        run_ticks(drv, drv.home_pulses_us, 3)
+        first.stop()  # the pty closes under the driver: a cable pulled
+        assert not os.path.lexists(link)
+        with pytest.raises(DriverFault):
+            run_ticks(drv, drv.home_pulses_us, 3)
+        assert drv.state is State.ERROR
+        with pytest.raises(DriverFault, match="cannot open"):
+            drv.reconnect()  # nothing at the link yet
+        with BoardEmulator("maestro", rotary, baud=BAUD, feedback_channels=FEEDBACK, link=link) as second:
+            assert os.path.realpath(link) == second.device_path
+            drv.reconnect()
+            fb = run_ticks(drv, drv.home_pulses_us, 3)
+            np.testing.assert_allclose(fb.actuator_positions, kin.home_servo_angles(rotary), atol=0.01)
+            drv.shutdown()
+    finally:
+        drv.cleanup()
+        first.stop()
+
+
+def test_context_manager_parks_at_home_then_relaxes_on_an_exception(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path), rotary, RATE_HZ)
+    target = drv.mapper.to_pulses(kin.servo_angles(rotary, POSE).angles_rad).pulse_widths_us
+    with pytest.raises(RuntimeError, match="controller blew up"), drv:
+        run_ticks(drv, target, 5)
+        raise RuntimeError("controller blew up")
+    assert drv.state is State.UNCONFIGURED
+    assert emulator.wait_idle()
+    pulses = [p for _, p in emulator.history]
+    assert np.all(pulses[-1] == 0)  # relaxed: no pulses on any servo
+    np.testing.assert_allclose(pulses[-2], drv.home_pulses_us)  # parked at home just before
+    ramp = [p for p in pulses if np.all(p > 0)]
+    i_target = max(i for i, p in enumerate(ramp) if np.allclose(p, target))
+    steps = ramp[i_target:]
+    assert len(steps) > 3  # a ramp, not a jump
+    dist = [np.max(np.abs(p - drv.home_pulses_us)) for p in steps]
+    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(dist))
+
+
+def test_relax_sends_target_zero_on_every_channel(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path), rotary, RATE_HZ, multi_target=True)
+    with drv:
+        start = len(emulator.received)
+        drv.relax()
+        drv.read()
+        assert bytes(emulator.received[start : start + 15]) == mp.set_multiple_targets(0, [0] * 6)
+        np.testing.assert_array_equal(emulator.targets_us(), np.zeros(6))
+
+
+def test_ssc32_group_move_moves_the_servos_open_loop(rotary):
+    with BoardEmulator("ssc32", rotary, baud=115200, feedback_channels=(), record_bytes=4096) as emu:
+        cfg = BackendConfig(kind="ssc32", port=emu.device_path, baud=115200)
+        drv = Ssc32Driver(cfg, rotary, 100.0)
+        pulses = np.array([1400.0, 1600.4, 1450.0, 1550.0, 1500.0, 1700.0])
+        with drv:
+            assert drv.version.startswith("SSC32")
+            assert not drv.capabilities.measures_positions
+            assert drv.read().actuator_positions is None
+            drv.write(pulse_widths_us=pulses)
+            expected = b"VER\r#0P1400#1P1600#2P1450#3P1550#4P1500#5P1700T10\r"
+            assert emu.wait_idle()
+            assert bytes(emu.received) == expected
+            for _ in range(200):  # bounded wait for the board to finish the 10 ms timed move
+                if emu.ssc32_command("Q") == b".":
+                    break
+                time.sleep(0.005)
+            np.testing.assert_allclose(emu.targets_us(), np.round(pulses))
+        assert emu.wait_idle()
+        assert np.all(emu.targets_us() == 0)  # relaxed with P0 on exit
+
+
+def test_ssc32_frame_and_wire_limit(rotary):
+    assert group_move((0, 1), [1500.0, 499.6], 20) == b"#0P1500#1P500T20\r"
+    assert group_move((0,), [0.0], None) == b"#0P0\r"
+    cfg = BackendConfig(kind="ssc32", port="/dev/null", baud=115200, channels=(10, 11, 12, 13, 14, 15))
+    drv = Ssc32Driver(cfg, rotary, 100.0)
+    assert drv.frame_bytes() == len(b"#10P2500" * 6 + b"T10\r")
+    with pytest.raises(Exception, match="faster than the ssc32 link"):
+        Ssc32Driver(BackendConfig(kind="ssc32", port="/dev/null", baud=9600), rotary, 100.0)
