@@ -1,0 +1,105 @@
+"""`stewart-rt emulate-board`: a servo board on a pseudo-terminal, backed by the simulated plant (SPEC §7).
+
+Prints the device path on the first line of stdout once the board is ready, then serves until
+SIGINT or SIGTERM (exit 0). SIGUSR1 latches a "serial overrun error" that the next Get Errors
+reports, to exercise a daemon's board-error handling by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from stewart_rt.cli.common import CliError, add_platform_args, platform_from_args
+from stewart_rt.config import BackendConfig, ConfigError, load_config
+
+
+def _channels(text: str) -> tuple[int, ...]:
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated channel numbers, got {text!r}") from None
+
+
+def register(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--protocol", choices=("maestro", "ssc32"), default=None, help="board to emulate (default maestro)")
+    add_platform_args(p)
+    p.add_argument("--baud", type=int, default=None, help="UART baud whose wire time is modelled (default 115200)")
+    p.add_argument("--channels", type=_channels, default=None, help="servo channels in leg order (default 0,...,5)")
+    p.add_argument(
+        "--feedback-channels",
+        type=_channels,
+        default=None,
+        help="analog inputs wired to the servo pots, leg order, or 'none' (maestro default 6,...,11)",
+    )
+    p.add_argument("--counts-at-pulse-min", type=float, default=None, help="pot counts at pulse_min_us (default 0)")
+    p.add_argument("--counts-at-pulse-max", type=float, default=None, help="pot counts at pulse_max_us (default 1023)")
+    p.add_argument("--device-number", type=int, default=None, help="Pololu-protocol device number (default 12)")
+    p.add_argument("--micro", action="store_true", help="emulate a Micro Maestro 6: no Set Multiple Targets (0x9F)")
+    p.add_argument("--link", default=None, metavar="PATH", help="keep a symlink at PATH to the pty (like udev)")
+    p.add_argument("--seed", type=int, default=0, help="plant sensor-noise seed")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.emulator import BoardEmulator
+
+    backend = BackendConfig()
+    if args.config:
+        try:
+            backend = load_config(args.config).backend
+        except ConfigError as exc:
+            raise CliError(str(exc)) from None
+    platform = platform_from_args(args)
+    protocol = args.protocol or (backend.kind if backend.kind in ("maestro", "ssc32") else "maestro")
+    feedback = args.feedback_channels
+    if feedback is None:
+        feedback = backend.feedback_channels if args.config else ((6, 7, 8, 9, 10, 11) if protocol == "maestro" else ())
+    try:
+        emulator = BoardEmulator(
+            protocol,
+            platform,
+            baud=args.baud or backend.baud,
+            channels=args.channels or backend.channels,
+            feedback_channels=feedback if protocol == "maestro" else (),
+            counts_at_pulse_min=_pick(args.counts_at_pulse_min, backend.feedback_counts_at_pulse_min),
+            counts_at_pulse_max=_pick(args.counts_at_pulse_max, backend.feedback_counts_at_pulse_max),
+            device_number=_pick(args.device_number, backend.device_number),
+            multi_target=not args.micro,
+            link=args.link,
+            seed=args.seed,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    signal.signal(signal.SIGUSR1, lambda *_: emulator.inject_error(1 << 1))
+    try:
+        emulator.start()
+    except OSError as exc:
+        raise CliError(f"cannot open a pseudo-terminal: {exc}") from None
+    try:
+        print(emulator.device_path, flush=True)
+        board = "Pololu Maestro" + (" (Micro, no 0x9F)" if args.micro else "") if protocol == "maestro" else "SSC-32"
+        fb = ",".join(map(str, emulator.feedback_channels)) or "none"
+        print(
+            f"emulating a {board} at {emulator.baud} baud on {emulator.device_path}"
+            + (f" (link {args.link})" if args.link else "")
+            + f"; servo channels {','.join(map(str, emulator.channels))}, pot feedback {fb}; Ctrl-C stops",
+            file=sys.stderr,
+            flush=True,
+        )
+        while not done.wait(0.2):
+            pass
+    finally:
+        emulator.stop()
+    return 0
+
+
+def _pick(value, default):
+    return default if value is None else value

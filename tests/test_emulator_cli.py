@@ -1,0 +1,69 @@
+"""`stewart-rt emulate-board` as a subprocess: path on the first line, a live board, SIGTERM exits 0."""
+
+import os
+import select
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from drivers import BoardError
+from drivers.maestro import MaestroDriver
+from stewart_rt import kinematics as kin
+from stewart_rt.config import BackendConfig
+
+
+def first_line(proc, timeout_s=60.0):
+    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    assert ready, "the emulator printed no device path"
+    return proc.stdout.readline().strip()
+
+
+@pytest.fixture
+def board(tmp_path):
+    link = tmp_path / "maestro-cmd"
+    cmd = [sys.executable, "-m", "stewart_rt.cli", "emulate-board", "--protocol", "maestro"]
+    cmd += ["--baud", "250000", "--link", str(link)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        yield proc, link
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+
+
+def test_emulator_process_serves_a_driver_and_exits_0_on_sigterm(rotary, board):
+    proc, link = board
+    path = first_line(proc)
+    assert path.startswith("/dev/pts/")
+    assert os.path.realpath(link) == path
+    cfg = BackendConfig(
+        kind="maestro", port=str(link), baud=250000, feedback_channels=(6, 7, 8, 9, 10, 11), error_poll_divider=2
+    )
+    drv = MaestroDriver(cfg, rotary, 100.0)
+    with drv:
+        fb = drv.read()
+        np.testing.assert_allclose(fb.actuator_positions, kin.home_servo_angles(rotary), atol=0.01)
+        proc.send_signal(signal.SIGUSR1)  # the emulator latches a serial overrun error
+        with pytest.raises(BoardError, match="serial overrun error"):
+            for _ in range(200):
+                drv.read()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0
+    assert not os.path.lexists(link)
+
+
+def test_bad_arguments_are_one_line_errors():
+    out = subprocess.run(
+        [sys.executable, "-m", "stewart_rt.cli", "emulate-board", "--preset", "thesis"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == [
+        "stewart-rt emulate-board: error: platform: the emulated board drives RC servos; 'thesis' is not rotary"
+    ]
