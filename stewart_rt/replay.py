@@ -286,6 +286,7 @@ def replay_to_zenoh(
     setpoints: bool = False,
     stop: threading.Event | None = None,
     on_publish: Callable[[str, bytes], None] | None = None,
+    wait_for_subscriber_s: float = 1.0,
 ) -> int:
     """Republish a log onto ``stewart/<name>/...`` at the recorded timing (× ``speed``).
 
@@ -326,18 +327,22 @@ def replay_to_zenoh(
     items.sort(key=lambda it: it[0])
     if not items:
         return 0
-    publishers: dict[str, Any] = {}
+    publishers = {
+        key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        for key in dict.fromkeys(k for _, k, _ in items)
+    }
+    # Give a subscriber that is still connecting a moment, so the first messages are not lost.
+    deadline = time.monotonic() + wait_for_subscriber_s
+    while not any(p.matching_status.matching for p in publishers.values()) and time.monotonic() < deadline:
+        time.sleep(0.01)
     pacer = Pacer(items[0][0], speed, stop)
     sent = 0
     try:
         for stamp, key, make in items:
             if not pacer.wait(stamp):
                 break
-            pub = publishers.get(key)
-            if pub is None:
-                pub = publishers[key] = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
             payload = make()
-            pub.put(payload)
+            publishers[key].put(payload)
             if on_publish is not None:
                 on_publish(key, payload)
             sent += 1
