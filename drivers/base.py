@@ -217,15 +217,23 @@ class Driver(ABC):
             self.last_pulses_us = pulse_widths_us.copy()
 
     def park(self, home_pulses: np.ndarray | None = None, duration_s: float = 0.3) -> bool:
-        """Move to the home pulses along a min-jerk ramp from the last pulses written, then hold them.
+        """Move to the home pulses (default: every servo's PW0) along :meth:`move_to`'s ramp, then hold.
 
-        Blocks for ``duration_s`` (written at the loop rate, within the wire limit). Returns False,
-        doing nothing, on backends that take only efforts: they cannot hold a position on their own.
+        Returns False, doing nothing, on backends that take only efforts: they cannot hold a
+        position on their own.
         """
         self._expect("park", State.ACTIVE)
         if not self.capabilities.accepts_pulses:
             return False
-        home = self._checked_vector("home_pulses", self.home_pulses_us if home_pulses is None else home_pulses)
+        self.move_to(self.home_pulses_us if home_pulses is None else home_pulses, duration_s)
+        return True
+
+    def move_to(self, pulse_widths_us: np.ndarray, duration_s: float = 0.3) -> None:
+        """A min-jerk ramp from the last pulses written to these, written at the loop rate (blocks).
+
+        Jumps straight there when nothing was written yet. The rate is capped by the wire limit.
+        """
+        goal = self._checked_vector("pulse_widths_us", pulse_widths_us)
         start = self.last_pulses_us
         rate = min(self.rate_hz, self.max_rate_hz)
         steps = int(duration_s * rate) if start is not None else 0
@@ -233,10 +241,9 @@ class Driver(ABC):
         for k in range(1, steps + 1):
             s = k / steps
             blend = s**3 * (10 - 15 * s + 6 * s**2)  # min-jerk profile
-            self.write(pulse_widths_us=start + (home - start) * blend)
+            self.write(pulse_widths_us=start + (goal - start) * blend)
             _sleep_until(t0 + k / rate)
-        self.write(pulse_widths_us=home)
-        return True
+        self.write(pulse_widths_us=goal)
 
     def relax(self) -> None:
         self._expect("relax", State.ACTIVE)
