@@ -1,0 +1,150 @@
+"""Controllers (SPEC §5): tracking, disturbance rejection, anti-windup, bumpless start, gain sets."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sim_plant import MatchedSinusoid, Plant
+from stewart_rt.controllers import (
+    CONTROLLERS,
+    control_law_reference,
+    make_controller,
+    new_reference_state,
+    servo_command_angles,
+)
+from stewart_rt.dynamics import actuator_space_model
+from stewart_rt.gains import ControllerGains, GainsError, load_gains
+from stewart_rt.reference import reference_from_pose
+from stewart_rt.simulation import precompute_references, run_closed_loop
+from stewart_rt.trajectories import MinJerk, make_trajectory
+
+RATE = 1000.0
+
+
+def gains_for(kind, wc=60.0):
+    v = lambda x: np.full(6, float(x))  # noqa: E731
+    pid = dict(kp=v(3 * wc**2), kd=v(3 * wc), ki=v(wc**3))
+    return {
+        "open-loop": ControllerGains(),
+        "pd+": ControllerGains(pd_kp=v(wc**2), pd_kd=v(2 * wc)),
+        "pid-ct": ControllerGains(**pid),
+        "pb-ismc": ControllerGains(**pid, k3=v(2.0)),
+        "pb-sismc": ControllerGains(**pid, k1=v(50.0), k2=v(1e5)),
+    }[kind]
+
+
+def run(platform, kind, trajectory, duration, plant=None, gains=None):
+    plant = plant or Plant(platform)
+    refs = precompute_references(platform, trajectory, RATE, duration)
+    ctl = make_controller(kind, platform, gains or gains_for(kind), RATE)
+    return run_closed_loop(platform, plant, ctl, refs, RATE), ctl
+
+
+@pytest.mark.parametrize("kind", ["pd+", "pid-ct", "pb-ismc", "pb-sismc"])
+def test_feedback_controllers_track_a_move(kind, thesis):
+    move = MinJerk(np.zeros(6), [0.05, -0.03, 0.04, 0.05, -0.05, 0.1], 0.3)
+    result, _ = run(thesis, kind, move, 0.4)
+    assert not result.diverged, result.reason
+    err = np.abs(result.record.error)
+    assert err.max() < 1e-3  # a 5 cm / 0.1 rad move in 0.3 s
+    assert err[-50:].max() < 2e-4  # and it settles
+
+
+def test_open_loop_is_the_feedforward_and_holds_the_nominal_platform(thesis):
+    ctl = make_controller("open-loop", thesis, ControllerGains(), RATE)
+    assert not ctl.requires_feedback
+    x, xd, xdd = make_trajectory("thesis-4.1", thesis).sample(0.4)
+    ref = reference_from_pose(thesis, x, xd, xdd)
+    ctl.reset(ref.q, ref)
+    effort = ctl.step(ref, ref.q + 0.01, 1e-3)  # measurements are ignored
+    A, H, B = actuator_space_model(thesis, x, xd)
+    np.testing.assert_allclose(effort, A @ ref.qdd + H @ ref.qd + B, rtol=1e-9)
+    result, _ = run(thesis, "open-loop", make_trajectory("hold", thesis), 0.2)
+    assert np.abs(result.record.error).max() < 1e-6  # exact model, no disturbance: it holds
+
+
+def test_pb_sismc_rejects_a_constant_matched_disturbance_that_pd_plus_does_not(thesis):
+    push = MatchedSinusoid(offset=3000.0, amplitude=0.0, omega_rad_s=0.0)
+    hold = make_trajectory("hold", thesis)
+    errors = {}
+    for kind in ("pd+", "pb-sismc"):
+        result, _ = run(thesis, kind, hold, 0.6, plant=Plant(thesis, actuator_disturbance=push))
+        errors[kind] = np.abs(result.record.error[-100:]).max()
+    assert errors["pd+"] > 1e-3  # a PD+ offset remains under a constant force
+    assert errors["pb-sismc"] < errors["pd+"] / 100
+
+
+@pytest.mark.parametrize("kind", ["pid-ct", "pb-ismc", "pb-sismc"])
+def test_integrators_do_not_wind_up_under_saturation(kind, thesis):
+    weak = dataclasses.replace(thesis, max_actuator_effort=120.0)  # ~2× the static load per leg
+    move = MinJerk(np.zeros(6), [0, 0, 0.05, 0, 0, 0], 0.05)  # far too fast for that force
+    plant = Plant(weak)
+    refs = precompute_references(weak, move, RATE, 0.8)
+    ctl = make_controller(kind, weak, gains_for(kind), RATE)
+    plant.reset(np.zeros(6))
+    ctl.reset(plant.measure().actuator_positions, refs[0])
+    saturated_ticks, peak_overshoot = 0, 0.0
+    for ref in refs[:-1]:
+        before = (ctl.telemetry.e_int.copy(), ctl.telemetry.w.copy())
+        plant.apply(efforts=ctl.step(ref, plant.measure().actuator_positions, 1e-3))
+        if ctl.saturated:
+            saturated_ticks += 1
+            np.testing.assert_array_equal(ctl.telemetry.e_int, before[0])  # frozen while saturated
+            np.testing.assert_array_equal(ctl.telemetry.w, before[1])
+        plant.step(1e-3)
+        peak_overshoot = max(peak_overshoot, plant.state().pose[2] - 0.05)
+    assert saturated_ticks > 20
+    assert peak_overshoot < 0.3 * 0.05  # a wound-up integrator would throw it far past the target
+    assert abs(plant.state().pose[2] - 0.05) < 1e-4  # and it settles
+
+
+def test_first_effort_after_reset_is_bumpless(thesis):
+    hold = reference_from_pose(thesis, np.zeros(6), np.zeros(6), np.zeros(6))
+    for kind in ("pd+", "pid-ct", "pb-ismc", "pb-sismc"):
+        ctl = make_controller(kind, thesis, gains_for(kind), RATE)
+        ctl.reset(hold.q, hold)
+        effort = ctl.step(hold, hold.q, 1e-3)
+        _, _, B = actuator_space_model(thesis, np.zeros(6), np.zeros(6))
+        np.testing.assert_allclose(effort, B, rtol=1e-9)  # gravity only, no kick
+        np.testing.assert_array_equal(ctl.telemetry.s, 0.0)
+
+
+@pytest.mark.parametrize("kind", sorted(CONTROLLERS))
+def test_compiled_law_agrees_with_the_numpy_reference(kind, thesis):
+    g = dataclasses.replace(gains_for(kind), velocity_filter_hz=200.0, pd_kp=np.full(6, 900.0))
+    traj = make_trajectory("thesis-4.1", thesis)
+    ctl = make_controller(kind, thesis, g, RATE)
+    rng = np.random.default_rng(3)
+    ref = reference_from_pose(thesis, *traj.sample(0.0))
+    q = ref.q + rng.normal(0, 1e-4, 6)
+    ctl.reset(q, ref)
+    state = new_reference_state(q, ref)
+    for k in range(1, 40):
+        ref = reference_from_pose(thesis, *traj.sample(k * 1e-3))
+        q = ref.q + rng.normal(0, 1e-4, 6)
+        np.testing.assert_allclose(ctl.step(ref, q, 1e-3), control_law_reference(kind, thesis, g, state, ref, q, 1e-3))
+        np.testing.assert_allclose(ctl.telemetry.s, state["s"], atol=1e-12)
+
+
+def test_thesis_gains_are_refused_below_50_khz(thesis):
+    with pytest.raises(GainsError, match="diverge below 50000 Hz"):
+        load_gains("thesis", thesis, 1000.0)
+    gains = load_gains("thesis", thesis, 50_000.0)
+    ctl = make_controller("pb-sismc", thesis, gains, 50_000.0)
+    assert ctl.gains.kp[0] == pytest.approx(9.9492e6)
+    with pytest.raises(GainsError, match="refusing them at 1000 Hz"):
+        make_controller("pb-sismc", thesis, gains, 1000.0)
+
+
+def test_shipped_defaults_load_for_both_presets(thesis, rotary):
+    assert load_gains(None, thesis, 1000.0).name == "thesis-1000hz"
+    assert load_gains(None, rotary, 500.0).preset == "rotary"
+    with pytest.raises(GainsError, match="neither a file nor a shipped set"):
+        load_gains("no-such-set", thesis, 1000.0)
+
+
+def test_servo_command_angle_adds_torque_over_stiffness(rotary):
+    k = rotary.servo.stiffness_nm_per_rad
+    alpha = servo_command_angles(rotary, np.full(6, 0.3), np.array([k * 0.01, 0, -k * 0.02, 0, 0, 0]))
+    np.testing.assert_allclose(alpha, [0.31, 0.3, 0.28, 0.3, 0.3, 0.3])
