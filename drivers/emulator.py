@@ -26,6 +26,7 @@ import time
 import tty
 from collections import Counter, deque
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,8 +36,12 @@ from stewart_rt import kinematics as kin
 from stewart_rt.geometry import Platform
 from stewart_rt.pwm import PulseMapper
 
-#: a completed command: run it at its arrival time, it returns the reply bytes (maybe none)
-Effect = Callable[[], bytes]
+
+class Command(NamedTuple):
+    """A completed command: ``run()`` executes it and returns its reply bytes (none unless ``replies``)."""
+
+    run: Callable[[], bytes]
+    replies: bool
 
 
 #: data bytes after each Maestro command byte (None: 0x9F, whose count byte decides)
@@ -77,7 +82,7 @@ class MaestroParser:
             return 2 + 2 * self.data[0] if self.data else None
         return n
 
-    def feed(self, byte: int) -> Effect | None:
+    def feed(self, byte: int) -> Command | None:
         if byte & 0x80:
             if self.command is not None or self.pololu_stage:
                 self._protocol_error()  # an unfinished packet interrupted by another command
@@ -99,7 +104,7 @@ class MaestroParser:
         self.data.append(byte)
         return self._maybe_complete()
 
-    def _start(self, command: int, keep_address: bool = False) -> Effect | None:
+    def _start(self, command: int, keep_address: bool = False) -> Command | None:
         addressed = self.addressed_to_us if keep_address else True
         if command not in self.known:
             if addressed:
@@ -110,7 +115,7 @@ class MaestroParser:
         self.addressed_to_us = addressed
         return self._maybe_complete()
 
-    def _maybe_complete(self) -> Effect | None:
+    def _maybe_complete(self) -> Command | None:
         need = self._need()
         if need is None or len(self.data) < need:
             return None
@@ -118,7 +123,8 @@ class MaestroParser:
         self._reset()
         if not addressed:
             return None  # Pololu protocol packet for another device on the line
-        return lambda: self.board.maestro_command(command, data)
+        replies = command in (mp.GET_POSITION, mp.GET_ERRORS, mp.GET_MOVING_STATE)
+        return Command(lambda: self.board.maestro_command(command, data), replies)
 
 
 class Ssc32Parser:
@@ -131,7 +137,7 @@ class Ssc32Parser:
         self.board = board
         self.line = bytearray()
 
-    def feed(self, byte: int) -> Effect | None:
+    def feed(self, byte: int) -> Command | None:
         if byte == 27:  # <esc> cancels the line
             self.line.clear()
             return None
@@ -141,7 +147,7 @@ class Ssc32Parser:
             return None
         text = self.line.decode("ascii", "replace").upper()
         self.line.clear()
-        return lambda: self.board.ssc32_command(text)
+        return Command(lambda: self.board.ssc32_command(text), text.startswith("VER") or text == "Q")
 
 
 class BoardEmulator:
@@ -329,18 +335,32 @@ class BoardEmulator:
             if len(self.received) < self.record_bytes:
                 self.received += data[: self.record_bytes - len(self.received)]
             rx_clock = max(rx_clock, seen)
+            pending, due = bytearray(), 0.0
             for byte in data:
                 rx_clock += self.byte_time_s  # this byte's last bit arrives
-                effect = parser.feed(byte)
-                if effect is None:
+                command = parser.feed(byte)
+                if command is None:
                     continue
-                _sleep_until(rx_clock)
-                reply = effect()
-                if reply:
+                if command.replies:
+                    # Queries answer from the state now; their replies leave in one write when the
+                    # last of them would have crossed the wire (one sleep per chunk, not per query).
+                    reply = command.run()
                     tx_clock = max(tx_clock, rx_clock) + len(reply) * self.byte_time_s
-                    _sleep_until(tx_clock)
-                    self._send(reply)
+                    pending += reply
+                    due = tx_clock
+                else:
+                    if pending:
+                        self._flush(pending, due)
+                        pending = bytearray()
+                    _sleep_until(rx_clock)  # a target acts when its last byte has arrived
+                    command.run()
+            if pending:
+                self._flush(pending, due)
             self.stats["bytes_in"] += len(data)  # processed (see wait_idle)
+
+    def _flush(self, reply: bytearray, due: float) -> None:
+        _sleep_until(due)
+        self._send(bytes(reply))
 
     def _send(self, reply: bytes) -> None:
         try:
