@@ -60,9 +60,9 @@ def _servo_torque(angle, rate, target, k, c, db, stall, noload):  # pragma: no c
 
 
 @njit(cache=True, nogil=True)
-def _solve_spd6(A, b, x):  # pragma: no cover - compiled
-    """Solve A x = b for a symmetric positive definite 6×6 A by Cholesky. False if not PD."""
-    Lc = np.zeros((6, 6))
+def _solve_spd6(A, b, x, Lc, z):  # pragma: no cover - compiled
+    """Solve A x = b for a symmetric positive definite 6×6 A by Cholesky (scratch Lc, z). False if not PD."""
+    Lc[:, :] = 0.0
     for i in range(6):
         for j in range(i + 1):
             s = A[i, j]
@@ -74,7 +74,6 @@ def _solve_spd6(A, b, x):  # pragma: no cover - compiled
                 Lc[i, i] = math.sqrt(s)
             else:
                 Lc[i, j] = s / Lc[j, j]
-    z = np.empty(6)
     for i in range(6):
         s = b[i]
         for k in range(i):
@@ -89,7 +88,7 @@ def _solve_spd6(A, b, x):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def evaluate(
+def _evaluate(
     y,
     t,
     prm,
@@ -109,8 +108,13 @@ def evaluate(
     q_ddot,
     tau_out,
     info,
+    work,
 ):  # pragma: no cover - compiled; covered by tests against sim_plant.model.evaluate
-    """ẏ at (y, t): fills y_dot, q, q_dot, q_ddot, tau_out; returns a STATUS_* code (leg in info[0])."""
+    """ẏ at (y, t): fills y_dot, q, q_dot, q_ddot, tau_out; returns a STATUS_* code (leg in info[0]).
+
+    ``work`` is the tuple of scratch arrays from :func:`scratch`, so the hot loop allocates nothing.
+    """
+    R, c, RI, IO, Mm, rhs, rows, bias, rp, Pd, Pb, d, MP, F, G, MG, xi_dot, Lc, z = work
     for i in range(13):
         if not math.isfinite(y[i]):
             info[0] = -1
@@ -118,7 +122,6 @@ def evaluate(
     qw, qx, qy, qz = y[3], y[4], y[5], y[6]
     qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-    R = np.empty((3, 3))
     R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
     R[0, 1] = 2 * (qx * qy - qw * qz)
     R[0, 2] = 2 * (qx * qz + qw * qy)
@@ -134,19 +137,16 @@ def evaluate(
     gz = -prm[P_GRAVITY]
 
     # c = R c_b, I_O = R I_b Rᵀ
-    c = np.empty(3)
     for r in range(3):
         c[r] = R[r, 0] * prm[P_COM] + R[r, 1] * prm[P_COM + 1] + R[r, 2] * prm[P_COM + 2]
-    RI = np.empty((3, 3))
     for r in range(3):
         for k in range(3):
             RI[r, k] = R[r, 0] * inertia_body[0, k] + R[r, 1] * inertia_body[1, k] + R[r, 2] * inertia_body[2, k]
-    IO = np.empty((3, 3))
     for r in range(3):
         for k in range(3):
             IO[r, k] = RI[r, 0] * R[k, 0] + RI[r, 1] * R[k, 1] + RI[r, 2] * R[k, 2]
 
-    Mm = np.zeros((6, 6))
+    Mm[:, :] = 0.0
     for r in range(3):
         Mm[r, r] = m
         for k in range(3):
@@ -169,7 +169,6 @@ def evaluate(
     Iw0 = IO[0, 0] * w[0] + IO[0, 1] * w[1] + IO[0, 2] * w[2]
     Iw1 = IO[1, 0] * w[0] + IO[1, 1] * w[1] + IO[1, 2] * w[2]
     Iw2 = IO[2, 0] * w[0] + IO[2, 1] * w[1] + IO[2, 2] * w[2]
-    rhs = np.empty(6)
     rhs[0] = -m * (w[1] * wc2 - w[2] * wc1)
     rhs[1] = -m * (w[2] * wc0 - w[0] * wc2)
     rhs[2] = m * gz - m * (w[0] * wc1 - w[1] * wc0)
@@ -178,18 +177,14 @@ def evaluate(
     rhs[5] = -(w[0] * Iw1 - w[1] * Iw0)
 
     # External wrench: constant part plus a force along a body axis (probe contact).
-    mag = wrench[9] + wrench[10] * math.sin(wrench[11] * t + wrench[12])
+    mag = wrench[9]
+    if wrench[10] != 0.0:
+        mag += wrench[10] * math.sin(wrench[11] * t + wrench[12])
     for r in range(3):
         rhs[r] += wrench[r] + mag * (R[r, 0] * wrench[6] + R[r, 1] * wrench[7] + R[r, 2] * wrench[8])
         rhs[3 + r] += wrench[3 + r]
 
     rotary = prm[P_ROTARY] > 0.5
-    rows = np.empty((6, 6))
-    bias = np.empty(6)
-    rp = np.empty(3)
-    Pd = np.empty(3)
-    Pb = np.empty(3)
-    d = np.empty(3)
     for i in range(6):
         for r in range(3):
             rp[r] = R[r, 0] * anchors[i, 0] + R[r, 1] * anchors[i, 1] + R[r, 2] * anchors[i, 2]
@@ -204,7 +199,9 @@ def evaluate(
         Pb[2] = w[0] * wr1 - w[1] * wr0
         for r in range(3):
             d[r] = y[r] + rp[r] - base[i, r]
-        dist_i = dist[0, i] + dist[1, i] * math.sin(dist[2, i] * t + dist[3, i])
+        dist_i = dist[0, i]
+        if dist[1, i] != 0.0:
+            dist_i += dist[1, i] * math.sin(dist[2, i] * t + dist[3, i])
         if not rotary:
             length = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             if length < prm[P_LMIN]:
@@ -248,12 +245,10 @@ def evaluate(
                 uu = (u0, u1, u2)
                 ud = (ud0, ud1, ud2)
                 gv = (0.0, 0.0, gz)
-                MP = np.empty((3, 3))
                 aJ = Jl / (length * length)
                 for r in range(3):
                     for k in range(3):
                         MP[r, k] = (mu - aJ) * uu[r] * uu[k] + (aJ if r == k else 0.0)
-                F = np.empty(3)
                 for r in range(3):
                     cP = uu[r] * a_rad + a_tan * ud[r]
                     Fg = mu * gu * uu[r] + wl * (gv[r] - gu * uu[r])
@@ -265,7 +260,7 @@ def evaluate(
                 rhs[3] += rp[1] * F[2] - rp[2] * F[1]
                 rhs[4] += rp[2] * F[0] - rp[0] * F[2]
                 rhs[5] += rp[0] * F[1] - rp[1] * F[0]
-                G = np.zeros((3, 6))
+                G[:, :] = 0.0
                 G[0, 0] = 1.0
                 G[1, 1] = 1.0
                 G[2, 2] = 1.0
@@ -275,7 +270,6 @@ def evaluate(
                 G[1, 5] = rp[0]
                 G[2, 3] = rp[1]
                 G[2, 4] = -rp[0]
-                MG = np.empty((3, 6))
                 for r in range(3):
                     for k in range(6):
                         MG[r, k] = MP[r, 0] * G[0, k] + MP[r, 1] * G[1, k] + MP[r, 2] * G[2, k]
@@ -286,15 +280,19 @@ def evaluate(
             r_m = prm[P_ARM]
             S = prm[P_ROD]
             L = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - S * S + r_m * r_m
-            cb, sb = math.cos(beta[i]), math.sin(beta[i])
+            cb, sb = beta[0, i], beta[1, i]
             Mc = 2.0 * r_m * d[2]
             Nc = 2.0 * r_m * (cb * d[0] + sb * d[1])
-            ratio = L / math.sqrt(Mc * Mc + Nc * Nc)
+            Kc = math.sqrt(Mc * Mc + Nc * Nc)
+            ratio = L / Kc
             if not abs(ratio) <= 1.0:
                 info[0] = i
                 return STATUS_ROD_OPEN
             alpha = math.asin(ratio) - math.atan2(Nc, Mc)  # eq. 2.43
-            ca, sa = math.cos(alpha), math.sin(alpha)
+            # cos α, sin α by the difference formulas: cos(asin ρ) = √(1 − ρ²), cos(atan2(N, M)) = M/K.
+            root = math.sqrt(1.0 - ratio * ratio)
+            ca = (root * Mc + ratio * Nc) / Kc
+            sa = (ratio * Mc - root * Nc) / Kc
             n0 = d[0] - r_m * ca * cb
             n1 = d[1] - r_m * ca * sb
             n2 = d[2] - r_m * sa
@@ -333,8 +331,7 @@ def evaluate(
                 for j in range(6):
                     Mm[k, j] += Ia * rows[i, k] * rows[i, j]
 
-    xi_dot = np.empty(6)
-    if not _solve_spd6(Mm, rhs, xi_dot):
+    if not _solve_spd6(Mm, rhs, xi_dot, Lc, z):
         info[0] = -1
         return STATUS_NOT_FINITE
     y_dot[0] = v[0]
@@ -355,8 +352,82 @@ def evaluate(
 
 
 @njit(cache=True, nogil=True)
-def integrate(
+def scratch():  # pragma: no cover - compiled
+    """Scratch arrays for :func:`_evaluate`, allocated once per call of :func:`integrate`."""
+    return (
+        np.empty((3, 3)),
+        np.empty(3),
+        np.empty((3, 3)),
+        np.empty((3, 3)),
+        np.empty((6, 6)),
+        np.empty(6),
+        np.empty((6, 6)),
+        np.empty(6),
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+        np.empty((3, 3)),
+        np.empty(3),
+        np.empty((3, 6)),
+        np.empty((3, 6)),
+        np.empty(6),
+        np.empty((6, 6)),
+        np.empty(6),
+    )
+
+
+@njit(cache=True, nogil=True)
+def evaluate(
     y,
+    t,
+    prm,
+    base,
+    anchors,
+    beta,
+    inertia_body,
+    servo,
+    mode,
+    efforts,
+    targets,
+    dist,
+    wrench,
+    y_dot,
+    q,
+    q_dot,
+    q_ddot,
+    tau_out,
+    info,
+):  # pragma: no cover - compiled
+    """:func:`_evaluate` with its own scratch space, for calls from Python (tests, checks)."""
+    work = scratch()
+    return _evaluate(
+        y,
+        t,
+        prm,
+        base,
+        anchors,
+        beta,
+        inertia_body,
+        servo,
+        mode,
+        efforts,
+        targets,
+        dist,
+        wrench,
+        y_dot,
+        q,
+        q_dot,
+        q_ddot,
+        tau_out,
+        info,
+        work,
+    )
+
+
+@njit(cache=True, nogil=True)
+def integrate(
+    y_io,
     t0,
     h,
     n_sub,
@@ -368,9 +439,9 @@ def integrate(
     servo,
     mode,
     efforts,
-    targets,
+    targets_io,
     pending,
-    frame,
+    frame_io,
     dist,
     wrench,
     q,
@@ -379,17 +450,21 @@ def integrate(
     tau_out,
     info,
 ):  # pragma: no cover - compiled; covered by tests against the numpy engine
-    """Advance y in place by n_sub RK4 sub-steps of length h from time t0.
+    """Advance the state y_io by n_sub RK4 sub-steps of length h from time t0.
 
-    Servo targets latch from ``pending`` at pulse frames: frame = [next frame time, period].
-    On a violation y keeps the last good sub-step; info = [leg, sub-steps done]. Returns STATUS_*.
-    After success q, q_dot, q_ddot, tau_out describe the final state.
+    Servo targets latch from ``pending`` at pulse frames: frame_io = [next frame time, period].
+    y_io, targets_io and frame_io are written back only on success; on a violation they keep
+    their values and info = [leg, sub-steps done]. Returns STATUS_*. After success q, q_dot,
+    q_ddot and tau_out describe the final state.
     """
-    k1 = np.empty(13)
-    k2 = np.empty(13)
-    k3 = np.empty(13)
-    k4 = np.empty(13)
+    y = y_io.copy()
+    targets = targets_io.copy()
+    frame = frame_io.copy()
+    work = scratch()
+    k = np.empty((4, 13))
     tmp = np.empty(13)
+    stage_t = np.empty(4)
+    stage_h = np.array([0.0, 0.5, 0.5, 1.0])
     t = t0
     for step in range(n_sub):
         if mode == 2 and t >= frame[0] - 1e-12:
@@ -397,42 +472,71 @@ def integrate(
                 targets[i] = pending[i]
             while frame[0] <= t + 1e-12:
                 frame[0] += frame[1]
-        st = evaluate(y, t, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets, dist, wrench,
-                      k1, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
-        if st != STATUS_OK:
-            info[1] = step
-            return st
+        for s in range(4):
+            stage_t[s] = t + stage_h[s] * h
+            if s == 0:
+                for j in range(13):
+                    tmp[j] = y[j]
+            else:
+                for j in range(13):
+                    tmp[j] = y[j] + stage_h[s] * h * k[s - 1, j]
+            st = _evaluate(
+                tmp,
+                stage_t[s],
+                prm,
+                base,
+                anchors,
+                beta,
+                inertia_body,
+                servo,
+                mode,
+                efforts,
+                targets,
+                dist,
+                wrench,
+                k[s],
+                q,
+                q_dot,
+                q_ddot,
+                tau_out,
+                info,
+                work,
+            )
+            if st != STATUS_OK:
+                info[1] = step
+                return st
         for j in range(13):
-            tmp[j] = y[j] + 0.5 * h * k1[j]
-        st = evaluate(tmp, t + 0.5 * h, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets,
-                      dist, wrench, k2, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
-        if st != STATUS_OK:
-            info[1] = step
-            return st
-        for j in range(13):
-            tmp[j] = y[j] + 0.5 * h * k2[j]
-        st = evaluate(tmp, t + 0.5 * h, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets,
-                      dist, wrench, k3, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
-        if st != STATUS_OK:
-            info[1] = step
-            return st
-        for j in range(13):
-            tmp[j] = y[j] + h * k3[j]
-        st = evaluate(tmp, t + h, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets,
-                      dist, wrench, k4, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
-        if st != STATUS_OK:
-            info[1] = step
-            return st
-        for j in range(13):
-            tmp[j] = y[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        qn = math.sqrt(tmp[3] * tmp[3] + tmp[4] * tmp[4] + tmp[5] * tmp[5] + tmp[6] * tmp[6])
+            y[j] += (h / 6.0) * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
+        qn = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6])
         for j in range(3, 7):
-            tmp[j] /= qn
-        for j in range(13):
-            y[j] = tmp[j]
+            y[j] /= qn
         t = t0 + (step + 1) * h
     # Describe (and check) the final state; targets latch at the next sub-step, after any new command.
-    st = evaluate(y, t, prm, base, anchors, beta, inertia_body, servo, mode, efforts, targets, dist, wrench,
-                  k1, q, q_dot, q_ddot, tau_out, info)  # fmt: skip
+    st = _evaluate(
+        y,
+        t,
+        prm,
+        base,
+        anchors,
+        beta,
+        inertia_body,
+        servo,
+        mode,
+        efforts,
+        targets,
+        dist,
+        wrench,
+        k[0],
+        q,
+        q_dot,
+        q_ddot,
+        tau_out,
+        info,
+        work,
+    )
     info[1] = n_sub
+    if st == STATUS_OK:
+        y_io[:] = y
+        targets_io[:] = targets
+        frame_io[:] = frame
     return st

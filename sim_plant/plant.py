@@ -38,7 +38,7 @@ from .model import (
 from .sensors import Measurement, SensorConfig, SensorModel
 
 #: Default physics sub-step per actuator kind (s); see docs/sim_plant.md for the accuracy study.
-DEFAULT_PHYSICS_DT_S = {"prismatic": 1.0e-3, "rotary": 2.5e-4}
+DEFAULT_PHYSICS_DT_S = {"prismatic": 5.0e-4, "rotary": 5.0e-4}
 
 ActuatorDisturbance = Callable[[float], np.ndarray]
 ExternalWrench = Callable[[float, np.ndarray], np.ndarray]
@@ -154,7 +154,7 @@ class Plant:
         self._pack_kernel_arrays(actuator_disturbance, external_wrench)
 
         self._rng = np.random.default_rng(self.seed)
-        self._sensors = SensorModel(self.sensor_config, self._rng)
+        self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state)
         self._mode = MODE_LIMP
         self._efforts = np.zeros(6)
         self._targets = np.zeros(6)
@@ -205,7 +205,7 @@ class Plant:
         )
         self._base = np.ascontiguousarray(pf.base_anchors, dtype=np.float64)
         self._anchors = np.ascontiguousarray(pf.platform_anchors, dtype=np.float64)
-        self._beta = np.ascontiguousarray(pf.servo_beta_rad, dtype=np.float64)
+        self._beta = np.ascontiguousarray(np.stack([np.cos(pf.servo_beta_rad), np.sin(pf.servo_beta_rad)]))
         self._dist = np.zeros((4, 6))
         if isinstance(disturbance, MatchedSinusoid):
             self._dist[:] = np.array(
@@ -215,6 +215,9 @@ class Plant:
         if isinstance(wrench, AxialForce):
             self._wrench[6:9] = wrench.axis_body
             self._wrench[9:13] = (wrench.offset_n, wrench.amplitude_n, wrench.omega_rad_s, wrench.phase_rad)
+
+    def _pose_of_state(self, y: np.ndarray) -> np.ndarray:
+        return pose_from_state(self.platform, y)
 
     def _set_body(self, body) -> None:
         self._model = self._model.with_body(body)
@@ -253,7 +256,7 @@ class Plant:
         self._update_payload()
         self._y = state_from_pose(self.platform, pose, twist)
         self._rng = np.random.default_rng(self.seed)
-        self._sensors = SensorModel(self.sensor_config, self._rng)
+        self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state)
         self._frame[0] = 0.0
         self._describe_now(check_only=True)
         holding = self.static_efforts()
@@ -266,7 +269,7 @@ class Plant:
             self._efforts[:] = holding
             self._mode = MODE_EFFORT
         self._describe_now()
-        self._sensors.record(self._time, self._q, pose_from_state(self.platform, self._y))
+        self._sensors.record(self._time, self._q, self._y)
 
     def apply(self, efforts=None, pulse_widths_us=None) -> None:
         """Command the actuators: ``efforts`` (N per leg, or N·m on each servo shaft, bypassing
@@ -308,18 +311,16 @@ class Plant:
         self._update_payload()
         n_sub = max(1, math.ceil(dt / self.physics_dt - 1e-9))
         h = dt / n_sub
-        y0, targets0, frame0 = self._y.copy(), self._targets.copy(), self._frame.copy()
         try:
             if self.engine == "numba":
                 self._integrate_numba(h, n_sub)
             else:
                 self._integrate_numpy(h, n_sub)
         except PlantEnvelopeError:
-            self._y, self._targets[:], self._frame[:] = y0, targets0, frame0
-            self._describe_now()
+            self._describe_now()  # both engines leave the state at the start of the step
             raise
         self._time = self._time + dt
-        self._sensors.record(self._time, self._q, pose_from_state(self.platform, self._y))
+        self._sensors.record(self._time, self._q, self._y)
 
     def measure(self) -> Measurement:
         """Sensor readings now: noisy, quantised, delayed actuator positions (and pose, if tracked)."""
@@ -428,22 +429,23 @@ class Plant:
 
     def _integrate_numpy(self, h: float, n_sub: int) -> None:
         y = self._y.copy()
+        targets, frame = self._targets.copy(), self._frame.copy()
         t0 = self._time
         t = t0
         for k in range(n_sub):
-            if self._mode == MODE_SERVO and t >= self._frame[0] - 1e-12:
-                self._targets[:] = self._pending
-                while self._frame[0] <= t + 1e-12:
-                    self._frame[0] += self._frame[1]
+            if self._mode == MODE_SERVO and t >= frame[0] - 1e-12:
+                targets[:] = self._pending
+                while frame[0] <= t + 1e-12:
+                    frame[0] += frame[1]
             y, _ = rk4_step(
-                self._model, y, t, h, self._mode, self._efforts, self._targets, self._disturbance_fn, self._wrench_fn
+                self._model, y, t, h, self._mode, self._efforts, targets, self._disturbance_fn, self._wrench_fn
             )
             t = t0 + (k + 1) * h
         pose = pose_from_state(self.platform, y)
         ev = evaluate(
-            self._model, y, self._mode, self._efforts, self._targets, self._disturbance_fn(t), self._wrench_fn(t, pose)
+            self._model, y, self._mode, self._efforts, targets, self._disturbance_fn(t), self._wrench_fn(t, pose)
         )
-        self._y = y
+        self._y, self._targets[:], self._frame[:] = y, targets, frame
         self._q[:], self._q_dot[:], self._q_ddot[:], self._tau[:] = ev.q, ev.q_dot, ev.q_ddot, ev.efforts
 
     def _status_message(self, status: int, leg: int, elapsed: float) -> str:

@@ -85,18 +85,22 @@ class Measurement:
 
 
 class SensorModel:
-    """Holds a short history of true values and turns it into noisy, quantised, delayed readings."""
+    """Holds a short history of true values and turns it into noisy, quantised, delayed readings.
 
-    def __init__(self, config: SensorConfig, rng: np.random.Generator):
+    ``pose_of_state`` turns a stored plant state vector into a pose, only when a tracker reads it.
+    """
+
+    def __init__(self, config: SensorConfig, rng: np.random.Generator, pose_of_state):
         self.config = config
         self.rng = rng
+        self.pose_of_state = pose_of_state
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
 
     def clear(self) -> None:
         self._history.clear()
 
-    def record(self, time_s: float, positions: np.ndarray, pose: np.ndarray) -> None:
-        self._history.append((time_s, positions.copy(), pose.copy()))
+    def record(self, time_s: float, positions: np.ndarray, state: np.ndarray) -> None:
+        self._history.append((time_s, positions.copy(), state.copy()))
         keep = max(self.config.latency_s, self.config.pose_latency_s)
         # Drop samples older than the newest one that is at least `keep` old.
         while len(self._history) > 1 and self._history[1][0] <= time_s - keep + 1e-12:
@@ -124,8 +128,8 @@ class SensorModel:
         positions = self._quantise(positions, cfg.position_resolution)
         pose = None
         if cfg.pose_tracker:
-            _, true_pose = self._delayed(now, cfg.pose_latency_s)
-            pose = true_pose.copy()
+            _, state = self._delayed(now, cfg.pose_latency_s)
+            pose = self.pose_of_state(state)
             if cfg.pose_noise_std_m > 0:
                 pose[:3] += self.rng.normal(0.0, cfg.pose_noise_std_m, 3)
             if cfg.pose_noise_std_rad > 0:
