@@ -13,7 +13,7 @@ from drivers import maestro as mp
 from drivers.emulator import BoardEmulator
 from stewart_rt import kinematics as kin
 from stewart_rt.cli import main
-from stewart_rt.cli.calibrate import JogSession
+from stewart_rt.cli.calibrate import session_for
 from stewart_rt.pwm import PulseMapper
 
 BAUD = 250000
@@ -53,8 +53,9 @@ def test_scripted_jog_moves_one_servo_and_reports_its_pot(rotary, tmp_path, caps
     [
         (["--servo", "7", "--pulse", "1500"], "--servo: expected 1..6, got 7"),
         (["--servo", "1", "--pulse", "2600"], "--pulse: 2600 µs is outside servo 1's range 500–2500 µs"),
-        (["--servo", "1"], "--servo and --pulse go together"),
+        (["--pulse", "1500"], "--pulse needs --servo N"),
         ([], "stdin is not a terminal"),
+        (["--servo", "2"], "stdin is not a terminal"),
         (["--preset", "thesis", "--servo", "1", "--pulse", "1500"], "has no servos to calibrate"),
         (["--backend", "maestro", "--servo", "1", "--pulse", "1500"], "backend.port: the maestro backend needs a port"),
     ],
@@ -65,18 +66,8 @@ def test_bad_requests_are_one_line_errors(argv, message, capsys):
     assert len(lines) == 1 and message in lines[0]
 
 
-def session(rotary):
-    cal = rotary.calibration
-    return JogSession(
-        pw0_us=np.array([c.pw0_us for c in cal]),
-        direction=np.array([float(c.direction) for c in cal]),
-        pulse_min_us=np.array([c.pulse_min_us for c in cal]),
-        pulse_max_us=np.array([c.pulse_max_us for c in cal]),
-    )
-
-
 def test_jog_keys_move_only_the_selected_servo_within_its_limits(rotary):
-    s = session(rotary)
+    s = session_for(rotary)
     for key in ["3", "d", "d", "RIGHT"]:
         s.handle(key)
     assert s.servo == 2
@@ -91,7 +82,7 @@ def test_jog_keys_move_only_the_selected_servo_within_its_limits(rotary):
 
 
 def test_recording_pw0_and_direction_ends_up_in_the_toml(rotary):
-    s = session(rotary)
+    s = session_for(rotary)
     for key in ["5", "s", "a", "a", "a", "z", "n", "q"]:
         alive = s.handle(key)
     assert alive is False
@@ -99,6 +90,17 @@ def test_recording_pw0_and_direction_ends_up_in_the_toml(rotary):
     toml = s.toml()
     assert toml.count("[[platform.calibration]]") == 6
     assert "# servo 5\npw0_us = 1497.00\ndirection = -1" in toml
+
+
+def test_level_arm_gives_pw0_through_the_home_angle(rotary):
+    s = session_for(rotary, servo=1)  # leg 2: direction +1, α_s0 = 0.187 rad
+    for key in ["w", "a", "a", "a", "l"]:  # 300 µs below 1500: the arm is level here
+        s.handle(key)
+    alpha0 = kin.home_servo_angles(rotary)[1]
+    assert s.pw0_us[1] == pytest.approx(1200.0 + 2000 / np.pi * alpha0)
+    s.handle("n")  # the servo turns the other way: the same level pulse means a different PW0
+    s.handle("l")
+    assert s.pw0_us[1] == pytest.approx(1200.0 - 2000 / np.pi * alpha0)
 
 
 def test_interactive_session_on_a_terminal(rotary, tmp_path):

@@ -1,11 +1,14 @@
 """`stewart-rt calibrate`: jog one servo at a time to find its PW0 and direction (eq. 2.51, issue 5).
 
-Interactive on a terminal: keys 1-6 pick a servo, a/d (or ←/→) jog it by the step, w/s (or ↑/↓)
-change the step ×10/÷10, h returns it to its PW0, z takes the current pulse as its PW0, u/n
-record that a larger pulse raises/lowers the arm (direction +1/−1), q finishes and prints the
-``[[platform.calibration]]`` tables to paste into the config. Every other servo holds its PW0.
-Non-interactive (scripts, tests): ``--servo N --pulse US [--hold S] [--json]`` moves servo N there,
-holds, reports the pot feedback if any, and exits. On any exit the driver parks and relaxes.
+PW0 is the pulse that holds the arm at its home angle α_s0 (eq. 2.50), not horizontal.
+Interactive on a terminal (``--servo N`` starts on servo N): keys 1-6 pick a servo, a/d (or ←/→)
+jog it by the step, w/s (or ↑/↓) change the step ×10/÷10, h returns it to its PW0, u/n record that
+a larger pulse raises/lowers the arm (direction +1/−1), z takes the current pulse as PW0 (arm at
+α_s0), l says the arm is level now (PW0 = pulse + direction·rate·α_s0, eq. 2.51 at α = 0), q
+finishes and prints the ``[[platform.calibration]]`` tables to paste into the config. Every other
+servo holds its PW0. Non-interactive (scripts, tests): ``--servo N --pulse US [--hold S] [--json]``
+moves servo N there, holds, reports the pot feedback if any, and exits. On any exit the driver
+parks and relaxes.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from stewart_rt import kinematics as kin
 from stewart_rt.cli.common import CliError, print_json
 from stewart_rt.config import Config, ConfigError, load_config, load_preset, with_overrides
 
@@ -68,9 +72,11 @@ def run(args: argparse.Namespace) -> int:
     from drivers import DriverError
 
     cfg = config_from_args(args)
-    scripted = args.servo is not None or args.pulse is not None
-    if scripted and (args.servo is None or args.pulse is None):
-        raise CliError("--servo and --pulse go together")
+    scripted = args.pulse is not None
+    if scripted and args.servo is None:
+        raise CliError("--pulse needs --servo N")
+    if args.servo is not None and not 1 <= args.servo <= 6:
+        raise CliError(f"--servo: expected 1..6, got {args.servo}")
     if not scripted and not sys.stdin.isatty():
         raise CliError("stdin is not a terminal: jog interactively on one, or use --servo N --pulse US")
     if scripted:
@@ -80,14 +86,12 @@ def run(args: argparse.Namespace) -> int:
         with drv:
             if scripted:
                 return jog_once(drv, cfg, args)
-            return interactive(drv, cfg, args.step)
+            return interactive(drv, cfg, args.step, (args.servo or 1) - 1)
     except DriverError as exc:
         raise CliError(f"{drv.kind}: {exc}") from None
 
 
 def check_pulse(cfg: Config, servo: int, pulse: float) -> None:
-    if not 1 <= servo <= 6:
-        raise CliError(f"--servo: expected 1..6, got {servo}")
     cal = cfg.platform.calibration[servo - 1]
     if not cal.pulse_min_us <= pulse <= cal.pulse_max_us:
         raise CliError(
@@ -145,6 +149,8 @@ class JogSession:
     direction: np.ndarray
     pulse_min_us: np.ndarray
     pulse_max_us: np.ndarray
+    rate_us_per_rad: np.ndarray
+    home_angles_rad: np.ndarray
     step_us: float = 10.0
     servo: int = 0  # index 0..5
     pulses_us: np.ndarray | None = None
@@ -179,6 +185,13 @@ class JogSession:
         elif key == "z":
             self.pw0_us[i] = self.pulses_us[i]
             self.message = f"servo {i + 1}: PW0 := {self.pw0_us[i]:.2f} µs"
+        elif key == "l":
+            pw0 = self.pulses_us[i] + self.direction[i] * self.rate_us_per_rad[i] * self.home_angles_rad[i]
+            if not self.pulse_min_us[i] < pw0 < self.pulse_max_us[i]:
+                self.message = f"servo {i + 1}: PW0 {pw0:.2f} µs would be outside the pulse range; check direction"
+            else:
+                self.pw0_us[i] = pw0
+                self.message = f"servo {i + 1}: level at {self.pulses_us[i]:.2f} µs → PW0 := {pw0:.2f} µs"
         elif key in ("u", "n"):
             self.direction[i] = 1 if key == "u" else -1
             self.message = f"servo {i + 1}: direction {int(self.direction[i]):+d}"
@@ -225,18 +238,30 @@ def read_keys(fd: int, timeout_s: float) -> list[str]:
     return keys
 
 
-def interactive(drv, cfg: Config, step_us: float) -> int:
-    cal = cfg.platform.calibration
-    session = JogSession(
+def session_for(platform, step_us: float = 10.0, servo: int = 0) -> JogSession:
+    """A jog session starting from a platform's current calibration."""
+    cal = platform.calibration
+    return JogSession(
         pw0_us=np.array([c.pw0_us for c in cal]),
         direction=np.array([float(c.direction) for c in cal]),
         pulse_min_us=np.array([c.pulse_min_us for c in cal]),
         pulse_max_us=np.array([c.pulse_max_us for c in cal]),
+        rate_us_per_rad=np.array([c.rate_us_per_rad for c in cal]),
+        home_angles_rad=kin.home_servo_angles(platform),
         step_us=step_us,
+        servo=servo,
     )
+
+
+def interactive(drv, cfg: Config, step_us: float, servo: int) -> int:
+    session = session_for(cfg.platform, step_us, servo)
     out = sys.stderr
     print(__doc__.split("\n\n")[0].splitlines()[0], file=out)
-    print("keys: 1-6 servo, a/d ←/→ jog, w/s ↑/↓ step, h PW0, z set PW0, u/n direction ±1, q finish", file=out)
+    print(
+        "keys: 1-6 servo, a/d ←/→ jog, w/s ↑/↓ step, h back to PW0, u/n direction ±1, "
+        "z arm at home angle = PW0, l arm level, q finish",
+        file=out,
+    )
     fd = sys.stdin.fileno()
     saved = termios.tcgetattr(fd)
     drv.move_to(session.pulses_us, 0.0)
