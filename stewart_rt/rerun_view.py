@@ -3,9 +3,10 @@
 Edge module. A :class:`RerunView` owns a ring reader and a thread: every ``flush_interval_s`` it
 copies the new rows out of the ring and sends
 
-- the time series (per-leg errors, sliding surfaces, efforts, pulses, loop lateness) in one
-  ``send_columns`` call per entity on a shared ``tick`` timeline (plus a ``time`` timestamp), since
-  one ``rr.log`` costs 0.08–0.25 ms and ``send_columns`` writes 60k values in 10 ms (SPEC §8);
+- the time series (errors, sliding surfaces, efforts, pulses: one entity each, six scalars a row,
+  one line per leg; loop lateness) with one ``send_columns`` call per entity on a shared ``tick``
+  timeline (plus a ``time`` timestamp), since one ``rr.log`` costs 0.08–0.25 ms and
+  ``send_columns`` writes 60k values in 10 ms (SPEC §8);
 - a 3D view (base, servo arms, rods, platform plate and probe moving with the measured pose, the
   desired pose as a grey ghost), decimated to ``rate_3d_hz``.
 
@@ -132,13 +133,9 @@ class RerunView:
             static=True,
         )
         rec.log("/world/desired/plate", rr.LineStrips3D([plate], colors=[GHOST_COLOUR], radii=0.0015), static=True)
+        legs = [f"leg {i + 1}" for i in range(6)]
         for group in SERIES:
-            for i in range(6):
-                rec.log(
-                    f"/{group}/leg{i + 1}",
-                    rr.SeriesLines(names=f"leg {i + 1}", colors=[LEG_COLOURS[i]], widths=1.0),
-                    static=True,
-                )
+            rec.log(f"/{group}", rr.SeriesLines(names=legs, colors=LEG_COLOURS, widths=[1.0] * 6), static=True)
         rec.log("/timing/lateness_us", rr.SeriesLines(names="lateness", widths=1.0), static=True)
 
     # -- rows ------------------------------------------------------------------------------
@@ -156,14 +153,13 @@ class RerunView:
             rr.TimeColumn("time", timestamp=stamps.astype("datetime64[ns]")),
         ]
         for group, field in SERIES.items():
+            # One entity per group holding six scalars a row: one send_columns call per group.
             values = floats[:, ROW_SLICES[field]]
-            for i in range(6):
-                col = values[:, i]
-                keep = np.isfinite(col)
-                if not keep.any():
-                    continue
-                idx = indexes if keep.all() else _time_columns(ticks[keep], stamps[keep])
-                rec.send_columns(f"/{group}/leg{i + 1}", indexes=idx, columns=rr.Scalars.columns(scalars=col[keep]))
+            keep = np.isfinite(values).all(axis=1)
+            if not keep.any():
+                continue
+            idx = indexes if keep.all() else _time_columns(ticks[keep], stamps[keep])
+            rec.send_columns(f"/{group}", indexes=idx, columns=rr.Scalars.columns(scalars=values[keep]))
         lateness = floats[:, ROW_SLICES["lateness_us"]][:, 0]
         rec.send_columns("/timing/lateness_us", indexes=indexes, columns=rr.Scalars.columns(scalars=lateness))
         for k in range(n):

@@ -11,7 +11,7 @@ from stewart_rt.handoff import TelemetryRing
 from stewart_rt.mcap_log import demo_rows, write_run
 from stewart_rt.rerun_view import RerunView, open_recording
 
-SERIES_ENTITIES = [f"/{g}/leg{i}" for g in ("error", "sliding_surface", "effort", "pulses") for i in range(1, 7)]
+SERIES_ENTITIES = ["/error", "/sliding_surface", "/effort", "/pulses"]
 SCENE_ENTITIES = ["/world/platform", "/world/desired", "/world/arms", "/world/rods", "/world/desired_rods"]
 STATIC_ENTITIES = ["/world/base", "/world/platform/plate", "/world/platform/probe", "/world/desired/plate"]
 
@@ -58,8 +58,8 @@ def test_effort_driven_rows_have_no_pulse_series(tmp_path, thesis):
     view.log_rows(ints, floats)
     view.close()
     temporal, _, _ = rrd_rows(tmp_path / "p.rrd")
-    assert temporal["/effort/leg1"] == 100
-    assert "/pulses/leg1" not in temporal and "/world/arms" not in temporal
+    assert temporal["/effort"] == 100
+    assert "/pulses" not in temporal and "/world/arms" not in temporal
     assert temporal["/world/rods"] > 0
 
 
