@@ -34,8 +34,8 @@ SPIN_S = 0.0004
 CASES = [
     # name, baud, feedback channels, fraction of the wire limit
     ("targets only, 115200 baud, at the wire limit", 115200, (), 1.0),
-    ("targets + 6 pots, 250000 baud, at the wire limit", 250000, (6, 7, 8, 9, 10, 11), 1.0),
-    ("targets + 6 pots, 250000 baud, 90 % of the limit", 250000, (6, 7, 8, 9, 10, 11), 0.9),
+    ("targets + 6 pots, 200000 baud, at the wire limit", 200000, (6, 7, 8, 9, 10, 11), 1.0),
+    ("targets + 6 pots, 200000 baud, 90 % of the limit", 200000, (6, 7, 8, 9, 10, 11), 0.9),
 ]
 
 

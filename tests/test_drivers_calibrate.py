@@ -16,7 +16,7 @@ from stewart_rt.cli import main
 from stewart_rt.cli.calibrate import session_for
 from stewart_rt.pwm import PulseMapper
 
-BAUD = 250000
+BAUD = 200000
 
 
 def write_config(tmp_path, port):

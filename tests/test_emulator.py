@@ -18,7 +18,7 @@ from drivers.ssc32 import Ssc32Driver, group_move
 from stewart_rt import kinematics as kin
 from stewart_rt.config import BackendConfig
 
-BAUD = 250000
+BAUD = 200000
 FEEDBACK = (6, 7, 8, 9, 10, 11)
 RATE_HZ = 200.0
 POSE = np.array([0.008, -0.004, 0.006, 0.03, -0.05, 0.08])  # well inside the rotary workspace

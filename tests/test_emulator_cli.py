@@ -25,7 +25,7 @@ def first_line(proc, timeout_s=60.0):
 def board(tmp_path):
     link = tmp_path / "maestro-cmd"
     cmd = [sys.executable, "-m", "stewart_rt.cli", "emulate-board", "--protocol", "maestro"]
-    cmd += ["--baud", "250000", "--link", str(link)]
+    cmd += ["--baud", "200000", "--link", str(link)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         yield proc, link
@@ -41,7 +41,7 @@ def test_emulator_process_serves_a_driver_and_exits_0_on_sigterm(rotary, board):
     assert path.startswith("/dev/pts/")
     assert os.path.realpath(link) == path
     cfg = BackendConfig(
-        kind="maestro", port=str(link), baud=250000, feedback_channels=(6, 7, 8, 9, 10, 11), error_poll_divider=2
+        kind="maestro", port=str(link), baud=200000, feedback_channels=(6, 7, 8, 9, 10, 11), error_poll_divider=2
     )
     drv = MaestroDriver(cfg, rotary, 100.0)
     with drv:

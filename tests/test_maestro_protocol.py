@@ -101,8 +101,8 @@ def test_rate_above_the_wire_limit_is_refused_with_the_numbers(rotary):
     # 15 + 6·2 + 1 bytes out, 6·2 + 2 back = 42 bytes = 3.65 ms at 115200 baud → 274 Hz
     with pytest.raises(DriverConfigError, match=r"loop.rate_hz: 500 Hz .* 3\.646 ms at 115200 baud, a limit of 274 Hz"):
         MaestroDriver(backend(feedback_channels=fb), rotary, 500.0, multi_target=True)
-    drv = MaestroDriver(backend(feedback_channels=fb, baud=250000), rotary, 500.0, multi_target=True)
-    assert drv.max_rate_hz == pytest.approx(250000 / 420)
+    drv = MaestroDriver(backend(feedback_channels=fb, baud=200000), rotary, 450.0, multi_target=True)
+    assert drv.max_rate_hz == pytest.approx(200000 / 420)
 
 
 def test_per_channel_fallback_has_a_lower_limit(rotary):
