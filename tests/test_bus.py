@@ -1,0 +1,339 @@
+"""ZenohBus against real Zenoh sessions on 127.0.0.1 (random ports, multicast scouting off).
+
+The daemon side is :class:`test_bus_ports.LoopbackPorts`: real decode/validation/hand-off parts
+without a control loop, so every test pins the bus's own behaviour.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+import zenoh
+from test_bus_ports import LoopbackPorts, free_port, setpoint, wait_until
+
+from stewart_rt.bus import Keys, ZenohBus, name_of_key, validate_name
+from stewart_rt.config import BusConfig
+from stewart_rt.messages import EStop, Event, PoseMeasured, Status, Telemetry, decode, encode
+from stewart_rt.zenoh_config import open_client_session
+
+
+@pytest.fixture
+def sessions():
+    """Opens client sessions and closes them all at the end (an unclosed session hangs exit)."""
+    opened: list[zenoh.Session] = []
+
+    def open_(*endpoints: str) -> zenoh.Session:
+        s = open_client_session(connect=list(endpoints))
+        opened.append(s)
+        return s
+
+    yield open_
+    for s in opened:
+        s.close()
+
+
+@pytest.fixture
+def make_bus():
+    buses: list[ZenohBus] = []
+
+    def make(
+        name: str = "stewart", *, connect: tuple[str, ...] = (), ports_type: type = LoopbackPorts, **bus_kw
+    ) -> tuple[LoopbackPorts, ZenohBus, str]:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        ports = ports_type(name)
+        bus = ZenohBus(ports, BusConfig(name=name, listen=endpoint, connect=connect, **bus_kw)).start()
+        buses.append(bus)
+        return ports, bus, endpoint
+
+    yield make
+    for b in buses:
+        b.stop()
+
+
+def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_until(lambda: pub.matching_status.matching), f"nobody subscribes to {key}"
+    return pub
+
+
+class Collector:
+    """Subscribes to a key expression and keeps (key, decoded message) pairs."""
+
+    def __init__(self, session: zenoh.Session, key: str, kind: type):
+        self.items: list[tuple[str, object]] = []
+        self.sub = session.declare_subscriber(
+            key, lambda s: self.items.append((str(s.key_expr), decode(kind, bytes(s.payload))))
+        )
+
+    def messages(self) -> list:
+        return [m for _, m in self.items]
+
+
+def test_keys_live_under_the_platform_name():
+    k = Keys("left")
+    assert (k.setpoint, k.estop, k.pose_measured) == (
+        "stewart/left/cmd/setpoint",
+        "stewart/left/cmd/estop",
+        "stewart/left/state/pose_measured",
+    )
+    assert (k.telemetry, k.status, k.events, k.alive) == (
+        "stewart/left/state/telemetry",
+        "stewart/left/state/status",
+        "stewart/left/state/events",
+        "stewart/left/alive",
+    )
+    assert (k.query_status, k.query_config, k.query_gains) == (
+        "stewart/left/status",
+        "stewart/left/config",
+        "stewart/left/gains",
+    )
+    assert Keys("*").telemetry == "stewart/*/state/telemetry"
+    assert name_of_key("stewart/right/state/status") == "right"
+    for bad in ("", "a/b", "a*", "has space", "x$"):
+        with pytest.raises(ValueError, match="platform name"):
+            validate_name(bad)
+
+
+def test_a_setpoint_put_reaches_the_ports_as_the_new_target(make_bus, sessions):
+    ports, bus, endpoint = make_bus()
+    pub = publisher(sessions(endpoint), bus.keys.setpoint)
+    pub.put(setpoint([0.01, 0, 0, 0, 0, 0.05], seq=3))
+    assert wait_until(lambda: ports.target_seq == 3)
+    assert ports.target.tolist() == [0.01, 0, 0, 0, 0, 0.05]
+    assert bus.counters.setpoints_received == 1
+
+
+REJECTIONS = [
+    ("malformed", b'{"seq": 1, "pose": [0, 0'),
+    ("schema_version", json.dumps({"schema_version": 99, "seq": 5, "stamp_ns": 1, "pose": [0] * 6}).encode()),
+    ("non_finite", b'{"seq": 5, "stamp_ns": 0, "pose": [1e999, 0, 0, 0, 0, 0]}'),
+    ("invalid", b'{"seq": 5, "stamp_ns": 0, "pose": [0, 0, 0]}'),
+    ("out_of_envelope", None),  # built in the test: 1 m off home
+    ("out_of_order", None),  # seq 1 after the accepted seq 2
+]
+
+
+@pytest.mark.parametrize(("reason", "payload"), REJECTIONS, ids=[r for r, _ in REJECTIONS])
+def test_each_rejection_comes_back_on_status_and_events_and_the_target_stays(make_bus, sessions, reason, payload):
+    ports, bus, endpoint = make_bus()
+    client = sessions(endpoint)
+    statuses = Collector(client, bus.keys.status, Status)
+    events = Collector(client, bus.keys.events, Event)
+    pub = publisher(client, bus.keys.setpoint)
+    pub.put(setpoint([0, 0, 0.005, 0, 0, 0], seq=2))
+    assert wait_until(lambda: ports.target_seq == 2)
+    if payload is None:
+        payload = setpoint([1.0, 0, 0, 0, 0, 0], seq=3) if reason == "out_of_envelope" else setpoint([0] * 6, seq=1)
+    pub.put(payload)
+
+    assert wait_until(
+        lambda: any(s.last_rejection and s.last_rejection.startswith(reason) for s in statuses.messages())
+    )
+    assert wait_until(lambda: [e.reason for e in events.messages() if e.kind == "rejection"] == [reason])
+    assert ports.target_seq == 2
+    assert ports.target.tolist() == [0, 0, 0.005, 0, 0, 0]
+    status = statuses.messages()[-1]
+    assert (status.counters.setpoints_accepted, status.counters.setpoints_rejected) == (1, 1)
+
+
+def test_estop_from_any_publisher_and_release_from_another(make_bus, sessions):
+    _ports, bus, endpoint = make_bus()
+    operator, bystander = sessions(endpoint), sessions(endpoint)
+    statuses = Collector(operator, bus.keys.status, Status)
+    publisher(bystander, bus.keys.estop).put(encode(EStop(stamp_ns=time.time_ns(), engage=True, source="bystander")))
+    assert wait_until(lambda: any(s.estop and s.state == "estop" for s in statuses.messages()))
+    # while engaged, setpoints are refused with the e-stop reason
+    publisher(operator, bus.keys.setpoint).put(setpoint([0.002, 0, 0, 0, 0, 0], seq=1))
+    assert wait_until(lambda: any((s.last_rejection or "").startswith("estop") for s in statuses.messages()))
+    publisher(operator, bus.keys.estop).put(encode(EStop(stamp_ns=time.time_ns(), engage=False, source="operator")))
+    assert wait_until(lambda: not statuses.messages()[-1].estop)
+    assert statuses.messages()[-1].state == "running"
+    assert bus.counters.estops_received == 2
+
+
+def test_a_wildcard_estop_stops_every_platform(make_bus, sessions):
+    left, _, endpoint = make_bus("left")
+    right, _, _ = make_bus("right", connect=(endpoint,))
+    client = sessions(endpoint)
+    pub = publisher(client, Keys("left").estop)
+    assert wait_until(lambda: pub.matching_status.matching)
+    client.put(
+        Keys("*").estop,
+        encode(EStop(stamp_ns=time.time_ns(), engage=True)),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
+    assert wait_until(lambda: left.estop and right.estop)
+
+
+def test_tracker_poses_reach_the_ports(make_bus, sessions):
+    ports, bus, endpoint = make_bus()
+    pub = publisher(sessions(endpoint), bus.keys.pose_measured)
+    stamp = time.time_ns()
+    pub.put(encode(PoseMeasured(stamp_ns=stamp, pose=[0.001, 0, 0, 0, 0, 0], source="tracker")))
+    assert wait_until(lambda: ports.tracker.peek() is not None)
+    pose, got_stamp = ports.tracker.peek()
+    assert (pose.tolist(), got_stamp) == ([0.001, 0, 0, 0, 0, 0], stamp)
+
+
+def test_every_tick_of_telemetry_arrives_in_order(make_bus, sessions):
+    ports, bus, endpoint = make_bus()
+    telemetry = Collector(sessions(endpoint), bus.keys.telemetry, Telemetry)
+    assert wait_until(lambda: bus._telemetry_pub.matching_status.matching)
+    ports.on_setpoint_payload(setpoint([0, 0, 0, 0.01, 0, 0], seq=4))
+    for _ in range(200):
+        ports.write_row()
+    assert wait_until(lambda: len(telemetry.items) == 200)
+    ticks = [t.tick for t in telemetry.messages()]
+    assert ticks == list(range(200))
+    last = telemetry.messages()[-1]
+    assert (last.setpoint_seq, last.setpoint_pose[3], last.q_measured) == (4, 0.01, None)
+    assert bus.counters.telemetry_dropped == 0
+
+
+def test_telemetry_is_decimated_to_the_configured_rate_on_the_row_stamps(make_bus, sessions):
+    ports, bus, endpoint = make_bus(telemetry_rate_hz=100.0)
+    telemetry = Collector(sessions(endpoint), bus.keys.telemetry, Telemetry)
+    assert wait_until(lambda: bus._telemetry_pub.matching_status.matching)
+    t0 = time.time_ns()
+    for i in range(500):  # half a second at 1 kHz: 100 Hz keeps every 10th row
+        ports.write_row(stamp_ns=t0 + i * 1_000_000)
+    assert wait_until(lambda: bus.counters.telemetry_published + bus.counters.telemetry_decimated == 500)
+    assert wait_until(lambda: len(telemetry.items) == 50)
+    assert [t.tick for t in telemetry.messages()] == list(range(0, 500, 10))
+
+
+def test_a_reader_a_whole_ring_behind_counts_the_rows_it_lost(make_bus, sessions):
+    ports, bus, _endpoint = make_bus()
+    bus._stop.set()  # park the publisher thread so the loop laps it
+    bus._thread.join()
+    for _ in range(ports.ring.capacity + 100):
+        ports.write_row()
+    bus._publish_telemetry()
+    assert bus.counters.telemetry_dropped >= 100
+    assert bus._status().counters.telemetry_dropped == bus.counters.telemetry_dropped
+
+
+def test_status_is_published_at_least_once_a_second_without_changes(make_bus, sessions):
+    _, bus, endpoint = make_bus()
+    statuses = Collector(sessions(endpoint), bus.keys.status, Status)
+    assert wait_until(lambda: len(statuses.items) >= 2, timeout_s=5.0)
+    assert statuses.messages()[-1].name == "stewart"
+
+
+def test_queryables_answer_status_config_and_gains(make_bus, sessions):
+    ports, bus, endpoint = make_bus("qtest")
+    client = sessions(endpoint)
+    ports.on_setpoint_payload(b"nope")
+    replies = [r.ok for r in client.get(bus.keys.query_status, timeout=5.0) if r.ok]
+    assert len(replies) == 1
+    status = decode(Status, bytes(replies[0].payload))
+    assert (status.name, status.counters.setpoints_rejected) == ("qtest", 1)
+    assert status.last_rejection.startswith("malformed")
+    (config,) = [json.loads(bytes(r.ok.payload)) for r in client.get(bus.keys.query_config, timeout=5.0) if r.ok]
+    assert config["bus"]["pose_feedback_max_age_s"] == ports.config.bus.pose_feedback_max_age_s
+    (gains,) = [json.loads(bytes(r.ok.payload)) for r in client.get(bus.keys.query_gains, timeout=5.0) if r.ok]
+    assert gains == ports.gains_json()
+
+
+def test_a_wildcard_follows_telemetry_and_status_of_two_platforms(make_bus, sessions):
+    left, _, endpoint = make_bus("left")
+    right, _, _ = make_bus("right", connect=(endpoint,))  # a second daemon joins the first
+    watcher = sessions(endpoint)  # knows only the first daemon's endpoint: gossip finds the second
+    telemetry = Collector(watcher, Keys("*").telemetry, Telemetry)
+    statuses = Collector(watcher, Keys("*").status, Status)
+    names = {"left", "right"}
+    assert wait_until(lambda: {name_of_key(k) for k, _ in statuses.items} == names)
+    for _ in range(3):
+        left.write_row()
+        right.write_row()
+    assert wait_until(lambda: len(telemetry.items) == 6)
+    assert {name_of_key(k) for k, _ in telemetry.items} == names
+    replies = [r.ok for r in watcher.get(Keys("*").query_status, timeout=5.0) if r.ok]
+    assert sorted(decode(Status, bytes(r.payload)).name for r in replies) == ["left", "right"]
+
+
+def test_the_liveliness_token_lives_as_long_as_the_bus(make_bus, sessions):
+    _, bus, endpoint = make_bus("alive-test")
+    client = sessions(endpoint)
+    alive = [str(r.ok.key_expr) for r in client.liveliness().get(Keys("*").alive, timeout=5.0) if r.ok]
+    assert alive == ["stewart/alive-test/alive"]
+    bus.stop()
+    assert wait_until(lambda: not [r for r in client.liveliness().get(Keys("*").alive, timeout=1.0) if r.ok])
+
+
+def test_a_second_daemon_on_the_default_port_joins_the_first():
+    """Two daemons with default networking: the second finds 7447 taken and connects to it instead."""
+    from stewart_rt.zenoh_config import DEFAULT_ENDPOINT
+
+    first_ports, second_ports = LoopbackPorts("first"), LoopbackPorts("second")
+    first = ZenohBus(first_ports, BusConfig(name="first"))
+    try:
+        first.start()
+    except ValueError as exc:
+        pytest.skip(f"the default port is busy with something that is not a Zenoh peer: {exc}")
+    try:
+        with ZenohBus(second_ports, BusConfig(name="second")) as second:
+            assert "7447" in second.networking
+            client = open_client_session(connect=[DEFAULT_ENDPOINT])
+            try:
+                pub = client.declare_publisher(
+                    Keys("second").setpoint, congestion_control=zenoh.CongestionControl.BLOCK
+                )
+                assert wait_until(lambda: pub.matching_status.matching)
+                pub.put(setpoint([0, 0, 0, 0, 0.01, 0], seq=1))
+                assert wait_until(lambda: second_ports.target_seq == 1)
+                assert first_ports.target_seq == -1
+            finally:
+                client.close()
+    finally:
+        first.stop()
+
+
+class BrokenTrackerPorts(LoopbackPorts):
+    def on_pose_payload(self, payload: bytes) -> None:
+        raise RuntimeError("tracker decoder crashed")
+
+
+def test_a_port_that_raises_is_counted_and_the_bus_keeps_going(make_bus, sessions):
+    ports, bus, endpoint = make_bus(ports_type=BrokenTrackerPorts)
+    client = sessions(endpoint)
+    publisher(client, bus.keys.pose_measured).put(b"{}")
+    assert wait_until(lambda: bus.counters.handler_errors == 1)
+    publisher(client, bus.keys.setpoint).put(setpoint([0] * 6, seq=9))
+    assert wait_until(lambda: ports.target_seq == 9)
+
+
+def test_bad_bus_settings_are_one_line_errors():
+    with pytest.raises(ValueError, match="telemetry_rate_hz"):
+        ZenohBus(LoopbackPorts(), BusConfig(telemetry_rate_hz=0.0))
+    with pytest.raises(ValueError, match="no such file"):
+        ZenohBus(LoopbackPorts(), BusConfig(zenoh_config="/nonexistent/zenoh.json5")).start()
+    with pytest.raises(ValueError, match="platform name"):
+        ZenohBus(LoopbackPorts("a/b"), BusConfig())
+
+
+def test_status_telemetry_and_events_follow_the_published_schemas(make_bus, sessions):
+    jsonschema = pytest.importorskip("jsonschema")
+    from stewart_rt.messages import SCHEMA_DIR
+
+    ports, bus, endpoint = make_bus()
+    client = sessions(endpoint)
+    raw: dict[str, list[dict]] = {"telemetry": [], "event": []}
+    subs = [
+        client.declare_subscriber(bus.keys.telemetry, lambda s: raw["telemetry"].append(json.loads(bytes(s.payload)))),
+        client.declare_subscriber(bus.keys.events, lambda s: raw["event"].append(json.loads(bytes(s.payload)))),
+    ]
+    assert wait_until(lambda: bus._telemetry_pub.matching_status.matching and bus._events_pub.matching_status.matching)
+    ports.on_setpoint_payload(b"[]")
+    ports.write_row()
+    (reply,) = [r.ok for r in client.get(bus.keys.query_status, timeout=5.0) if r.ok]
+    raw["status"] = [json.loads(bytes(reply.payload))]
+    assert wait_until(lambda: raw["telemetry"] and raw["event"])
+    for kind, docs in raw.items():
+        schema = json.loads((SCHEMA_DIR / f"{kind}.schema.json").read_text())
+        for doc in docs:
+            jsonschema.validate(doc, schema)
+            assert doc["schema_version"] == 1
+    assert len(subs) == 2

@@ -1,0 +1,185 @@
+"""A small real "daemon ports" object for the bus tests and benchmark, and tests of it.
+
+It is what docs/interfaces.md ("Daemon ports") asks of the daemon, built from the real parts —
+``messages.decode`` (malformed / schema_version / non_finite / invalid), the real
+``safety.SetpointValidator`` (envelope, reachability, staleness, order), ``TelemetryRing``,
+``EventRing`` and ``LatestBox`` — with no control loop: a test writes telemetry rows with
+:meth:`LoopbackPorts.write_row`. That lets the bus be tested before and apart from the daemon.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from stewart_rt.config import load_config, load_preset, to_plain
+from stewart_rt.handoff import EventRing, LatestBox, TelemetryRing
+from stewart_rt.messages import (
+    ROW_INT_INDEX,
+    ROW_SLICES,
+    STATES,
+    Counters,
+    EStop,
+    Event,
+    MessageError,
+    PoseMeasured,
+    Setpoint,
+    Status,
+    decode,
+    encode,
+)
+from stewart_rt.safety import Rejection, SetpointValidator
+
+
+def free_port() -> int:
+    """A loopback TCP port nobody listens on right now (tests run in parallel with others)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0, step_s: float = 0.005) -> bool:
+    """Poll a condition with a bound; returns whether it became true."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step_s)
+    return predicate()
+
+
+class LoopbackPorts:
+    """The daemon's ports without the loop: validates inputs, keeps the last valid target."""
+
+    def __init__(self, name: str = "stewart", preset: str = "rotary"):
+        self.name = name
+        self.config = load_config(None)
+        self.platform = load_preset(preset)
+        self.validator = SetpointValidator(self.platform, self.config.safety)
+        self.ring = TelemetryRing(capacity=1024)
+        self.events = EventRing()
+        self.targets: LatestBox[tuple[np.ndarray, int]] = LatestBox()
+        self.tracker: LatestBox[tuple[np.ndarray, int]] = LatestBox()
+        self.target = np.zeros(6)
+        self.target_seq = -1
+        self.accepted: list[tuple[int, int, int]] = []  # (seq, sender stamp_ns, handed-over time_ns)
+        self.counters = Counters()
+        self.last_rejection: str | None = None
+        self.estop = False
+        self.state = "running"
+        self._lock = threading.Lock()
+        self._tick = 0
+
+    # ---- ports
+    def on_setpoint_payload(self, payload: bytes) -> None:
+        now = time.time_ns()
+        with self._lock:
+            try:
+                sp = decode(Setpoint, payload)
+                pose = self.validator.check(sp, now)
+            except (MessageError, Rejection) as exc:
+                return self._reject(exc.reason, str(exc), now)
+            if self.estop:
+                return self._reject("estop", "e-stop engaged: setpoint ignored until release", now)
+            self.counters.setpoints_accepted += 1
+            self.target, self.target_seq = pose, sp.seq
+            self.targets.put((pose, sp.seq))
+            self.accepted.append((sp.seq, sp.stamp_ns, time.time_ns()))
+
+    def on_estop_payload(self, payload: bytes) -> None:
+        now = time.time_ns()
+        try:
+            msg = decode(EStop, payload)
+        except MessageError as exc:
+            self._event("info", f"ignored e-stop message: {exc}", now)
+            return
+        self.estop = msg.engage
+        self.state = "estop" if msg.engage else "running"
+        self._event("estop" if msg.engage else "release", f"{msg.source or 'someone'}: {msg.reason}", now)
+
+    def on_pose_payload(self, payload: bytes) -> None:
+        try:
+            msg = decode(PoseMeasured, payload)
+        except MessageError as exc:
+            self._event("info", f"ignored tracker pose: {exc}", time.time_ns())
+            return
+        self.tracker.put((np.asarray(msg.pose), msg.stamp_ns))
+
+    def status(self) -> Status:
+        return Status(
+            stamp_ns=time.time_ns(),
+            name=self.name,
+            state=self.state,
+            controller="open-loop",
+            backend="none",
+            closed_loop=False,
+            feedback="none: loopback ports",
+            realtime="none",
+            rate_hz=1000.0,
+            last_rejection=self.last_rejection,
+            estop=self.estop,
+            counters=Counters(**{f: getattr(self.counters, f) for f in Counters.__struct_fields__}),
+        )
+
+    def config_json(self) -> dict:
+        return to_plain(self.config)
+
+    def gains_json(self) -> dict:
+        return {"controller": "open-loop", "gains": {}}
+
+    # ---- what the loop would do each tick
+    def write_row(self, stamp_ns: int | None = None) -> int:
+        ints, floats = self.ring.slot()
+        ints[ROW_INT_INDEX["tick"]] = self._tick
+        ints[ROW_INT_INDEX["stamp_ns"]] = time.time_ns() if stamp_ns is None else stamp_ns
+        ints[ROW_INT_INDEX["setpoint_seq"]] = self.target_seq
+        ints[ROW_INT_INDEX["state_code"]] = STATES.index(self.state)
+        ints[ROW_INT_INDEX["missed_deadlines"]] = 0
+        floats[:] = 0.0
+        for key in ("setpoint_pose", "desired_pose", "measured_pose"):
+            floats[ROW_SLICES[key]] = self.target
+        floats[ROW_SLICES["q_measured"]] = np.nan  # open loop: nothing measured
+        self.ring.commit()
+        self._tick += 1
+        return self._tick - 1
+
+    def _event(self, kind: str, message: str, now: int, reason: str | None = None) -> None:
+        self.events.put(Event(stamp_ns=now, tick=self._tick, kind=kind, message=message, reason=reason))
+
+    def _reject(self, reason: str, message: str, now: int) -> None:
+        self.counters.setpoints_rejected += 1
+        self.last_rejection = f"{reason}: {message}"
+        self._event("rejection", message, now, reason)
+
+
+def setpoint(pose, seq: int, **kw) -> bytes:
+    return encode(Setpoint(seq=seq, stamp_ns=time.time_ns(), pose=list(map(float, pose)), **kw))
+
+
+# ---------------------------------------------------------------------------- tests of the helper
+
+
+def test_loopback_ports_accept_a_valid_setpoint_and_keep_it_through_a_rejection():
+    ports = LoopbackPorts()
+    ports.on_setpoint_payload(setpoint([0.005, 0, 0, 0, 0, 0], seq=1))
+    ports.on_setpoint_payload(b"{not json")
+    assert ports.target_seq == 1
+    assert ports.target[0] == 0.005
+    assert ports.status().last_rejection.startswith("malformed")
+    assert [e.reason for e in ports.events.cursor().read()] == ["malformed"]
+
+
+def test_loopback_ports_rows_become_telemetry():
+    from stewart_rt.messages import telemetry_from_row
+
+    ports = LoopbackPorts()
+    ports.on_setpoint_payload(setpoint([0, 0.004, 0, 0, 0, 0], seq=7))
+    reader = ports.ring.reader()
+    ports.write_row()
+    batch = reader.read()
+    t = telemetry_from_row(batch.ints[0], batch.floats[0])
+    assert (t.setpoint_seq, t.setpoint_pose[1], t.q_measured, t.state) == (7, 0.004, None, "running")
