@@ -25,6 +25,7 @@ from stewart_rt import kinematics as kin
 from stewart_rt.config import Config, to_plain
 from stewart_rt.estimation import PoseEstimator
 from stewart_rt.handoff import EventRing, LatestBox, TelemetryRing
+from stewart_rt.kernels import CompiledPulses
 from stewart_rt.loop import FixedRateLoop, TickInfo
 from stewart_rt.messages import (
     ROW_INT_INDEX,
@@ -114,6 +115,7 @@ class Daemon:
         p = self.platform
         self.home_angles = kin.home_servo_angles(p) if p.is_rotary else None
         self.mapper = PulseMapper(p, self.home_angles) if p.is_rotary else None
+        self.pulses = CompiledPulses(self.mapper) if self.mapper is not None else None
         self.validator = SetpointValidator(p, config.safety, self.mapper)
         self.supervisor = MotionSupervisor(config.safety)
         self.references = ReferenceGenerator(p)
@@ -370,8 +372,7 @@ class Daemon:
                     from stewart_rt.controllers import servo_command_angles
 
                     angles = servo_command_angles(self.platform, q_meas, effort) if self._closed_loop else ref.q
-                    cmd = self.mapper.to_pulses(angles)
-                    pulses, clamped = cmd.pulse_widths_us, cmd.clamped
+                    pulses, clamped = self.pulses(angles)
                     self.driver.write(pulse_widths_us=pulses)
                 else:
                     self.driver.write(efforts=effort)
@@ -522,6 +523,7 @@ class Daemon:
             fifo_priority=cfg.loop.fifo_priority,
         )
         self._loop = loop
+        self._warm_up()
         with self.driver:
             self.supervisor.reset(self._pose_from_feedback(self.driver.read(), np.zeros(6)))
             self._t0_ns = time.monotonic_ns()
@@ -552,6 +554,18 @@ class Daemon:
         self.state = "stopped"
         self._event("info", "stopped: parked at home and relaxed")
         return self.summary()
+
+    def _warm_up(self) -> None:
+        """Run every compiled kernel once before the first deadline (numba loads its cache lazily)."""
+        z = np.zeros(6)
+        ref = self.references(z, z, z)
+        for ctl in {self.controller, self.fallback}:
+            ctl.reset(ref.q, ref)
+            ctl.step(ref, ref.q, 1.0 / self.rate_hz)
+        self.estimator.update(ref.q)
+        self.estimator.reset(z)
+        if self.pulses is not None:
+            self.pulses(ref.q)
 
     def summary(self) -> RunSummary:
         res = self._loop.result

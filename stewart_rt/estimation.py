@@ -9,11 +9,40 @@ compiled kernels of :mod:`stewart_rt.reference` (q and J_x at a pose) and
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from stewart_rt.dynamics import invert6
 from stewart_rt.geometry import Platform
 from stewart_rt.reference import reference_kernel
+
+
+@njit(cache=True, nogil=True)
+def newton_pose_kernel(
+    q_measured, pose, iterations, base, anchors, beta, r_m, rod, h0, rotary, zero, q, s1, s2, J, Jd, Jinv
+):  # pragma: no cover - compiled; covered through PoseEstimator tests
+    """``iterations`` Newton steps X ← X + J_x⁻¹ (q_meas − q(X)) in place. Returns the last residual
+    (max |q_meas − q(X)| before the last step), or −1 when q(X) or J_x is undefined."""
+    residual = -1.0
+    for _ in range(iterations):
+        mask = reference_kernel(pose, zero, zero, base, anchors, beta, r_m, rod, h0, rotary, q, s1, s2, J, Jd)
+        if mask != 0 or not invert6(J, Jinv):
+            return -1.0
+        residual = 0.0
+        for i in range(6):
+            d = q_measured[i] - q[i]
+            if not math.isfinite(d):
+                return -1.0
+            residual = max(residual, abs(d))
+            s1[i] = d
+        for i in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += Jinv[i, j] * s1[j]
+            pose[i] += acc
+    return residual
 
 
 class PoseEstimator:
@@ -46,18 +75,15 @@ class PoseEstimator:
 
     def update(self, q_measured: np.ndarray) -> np.ndarray:
         """One tick: refine the estimate towards q_measured. ``valid`` says whether it converged."""
-        z = self._zero
-        for _ in range(self.iterations):
-            mask = reference_kernel(self.pose, z, z, *self._args, self._q, *self._scratch, self._J, self._Jd)
-            err = q_measured - self._q
-            self.residual = float(np.max(np.abs(err)))
-            if mask or not invert6(self._J, self._Jinv):
-                self.valid = False
-                return self.pose
-            step = self._Jinv @ err
-            if not np.all(np.isfinite(step)):
-                self.valid = False
-                return self.pose
-            self.pose += step
-        self.valid = self.residual < 1e-4
+        q = np.ascontiguousarray(q_measured, dtype=np.float64)
+        previous = self.pose.copy()
+        scratch = (self._q, *self._scratch, self._J, self._Jd, self._Jinv)
+        r = newton_pose_kernel(q, self.pose, self.iterations, *self._args, self._zero, *scratch)
+        if r < 0 or not np.all(np.isfinite(self.pose)):
+            self.pose[:] = previous
+            self.valid = False
+            self.residual = np.inf
+            return self.pose
+        self.residual = r
+        self.valid = r < 1e-4
         return self.pose

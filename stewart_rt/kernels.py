@@ -157,3 +157,40 @@ class TickKinematics:
             r.clamped,
         )
         return r
+
+
+@njit(cache=True, nogil=True)
+def pulses_kernel(angles, home_angles, pw0, gain, pmin, pmax, resolution, out_pulses, out_clamped):
+    """Eq. 2.51 with quantisation and clamping in place; a non-finite angle gives PW0, flagged."""
+    for i in range(6):
+        raw = pw0[i] + gain[i] * (angles[i] - home_angles[i])
+        if not math.isfinite(raw):
+            out_pulses[i] = pw0[i]
+            out_clamped[i] = True
+            continue
+        if resolution > 0.0:
+            raw = round(raw / resolution) * resolution
+        pw = min(max(raw, pmin[i]), pmax[i])
+        out_pulses[i] = pw
+        out_clamped[i] = pw != raw
+
+
+class CompiledPulses:
+    """:meth:`PulseMapper.to_pulses` as a compiled, allocation-free call for the loop."""
+
+    def __init__(self, mapper: PulseMapper):
+        self._args = (
+            np.ascontiguousarray(mapper.home_angles_rad, dtype=np.float64),
+            np.ascontiguousarray(mapper.pw0_us, dtype=np.float64),
+            np.ascontiguousarray(mapper.direction * mapper.rate_us_per_rad, dtype=np.float64),
+            np.ascontiguousarray(mapper.pulse_min_us, dtype=np.float64),
+            np.ascontiguousarray(mapper.pulse_max_us, dtype=np.float64),
+            float(mapper.resolution_us),
+        )
+        self.pulse_widths_us = np.zeros(6)
+        self.clamped = np.zeros(6, dtype=np.bool_)
+
+    def __call__(self, angles_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        angles = np.ascontiguousarray(angles_rad, dtype=np.float64)
+        pulses_kernel(angles, *self._args, self.pulse_widths_us, self.clamped)
+        return self.pulse_widths_us, self.clamped

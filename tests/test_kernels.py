@@ -27,3 +27,18 @@ def test_kernel_matches_reference(rotary, x):
     np.testing.assert_allclose(r.pulse_widths_us, ref.pulse_widths_us, atol=1e-9)
     np.testing.assert_array_equal(r.clamped, ref.clamped)
     assert r.unreachable_count == int((~sol.reachable).sum())
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-3.0, 3.0), min_size=6, max_size=6))
+def test_compiled_pulses_match_the_mapper(rotary, d):
+    from stewart_rt.kernels import CompiledPulses
+
+    mapper = PulseMapper(rotary, kin.home_servo_angles(rotary))
+    fast = CompiledPulses(mapper)
+    angles = kin.home_servo_angles(rotary) + np.array(d)
+    angles[0] = np.nan
+    pw, clamped = fast(angles)
+    ref = mapper.to_pulses(angles)
+    np.testing.assert_array_equal(pw, ref.pulse_widths_us)
+    np.testing.assert_array_equal(clamped, ref.clamped)
