@@ -226,6 +226,7 @@ class BoardEmulator:
         self._master = self._slave = -1
         self._applied: np.ndarray | None = None
         self._last_driven = self.mapper.home_pulses()  # per leg, the last nonzero pulse
+        self._resting = False  # limp and stopped against a limit (see _plant_loop)
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -380,16 +381,35 @@ class BoardEmulator:
             dt = min(now - last, 20 * self.physics_period_s)  # after a stall the plant lags, never jumps
             last = now
             with self._lock:
+                driven = bool(np.any(self._current_pulses(now) > 0))
+                if self._resting:
+                    if not driven:
+                        continue  # limp and lying against its limits: nothing moves
+                    self._resting = False
+                    self._restart_plant_locked(self.plant.state().pose)  # powered up where it lies
                 try:
                     self._apply_locked(now)
                     self.plant.step(dt)
                 except PlantEnvelopeError as exc:
-                    # The platform hit a physical limit: put it back at home, as a person would.
-                    self.stats["plant_resets"] += 1
-                    print(f"emulator: plant left its envelope ({exc}); reset at home", file=sys.stderr)
-                    self.plant.reset(np.zeros(6))
-                    self._applied = None
-                    self._apply_locked(now)
+                    self.stats["plant_envelope_errors"] += 1
+                    if not driven:
+                        # Limp servos let the platform sag until a rod or arm meets its limit; the
+                        # plant stops there (its state is the last valid one) until pulses return.
+                        self._resting = True
+                        print(f"emulator: servos limp, the platform came to rest ({exc})", file=sys.stderr)
+                    else:
+                        print(f"emulator: plant left its envelope ({exc}); reset at home", file=sys.stderr)
+                        self._restart_plant_locked(np.zeros(6))
+
+    def _restart_plant_locked(self, pose: np.ndarray) -> None:
+        from sim_plant import PlantEnvelopeError
+
+        try:
+            self.plant.reset(pose)
+        except PlantEnvelopeError:
+            self.plant.reset(np.zeros(6))
+        self.stats["plant_resets"] += 1
+        self._applied = None
 
     # -- board behaviour -----------------------------------------------------------------------
 

@@ -225,3 +225,23 @@ def test_ssc32_frame_and_wire_limit(rotary):
     assert drv.frame_bytes() == len(b"#10P2500" * 6 + b"T10\r")
     with pytest.raises(Exception, match="faster than the ssc32 link"):
         Ssc32Driver(BackendConfig(kind="ssc32", port="/dev/null", baud=9600), rotary, 100.0)
+
+
+def test_limp_servos_let_the_platform_sag_to_rest_and_pulses_lift_it_back(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path), rotary, RATE_HZ)
+    home = kin.home_servo_angles(rotary)
+    with drv:
+        drv.relax()
+        fb = None
+        for _ in range(200):  # bounded: until the sagging platform meets its limit
+            fb = drv.read()
+            if emulator.stats["plant_envelope_errors"]:
+                break
+            time.sleep(1.0 / RATE_HZ)
+        assert emulator.stats["plant_envelope_errors"] >= 1
+        assert np.all(fb.actuator_positions < home - 0.1)  # every arm dropped
+        fb = run_ticks(
+            drv, drv.home_pulses_us, 300, until=lambda fb: np.max(np.abs(fb.actuator_positions - home)) < 0.01
+        )
+        np.testing.assert_allclose(fb.actuator_positions, home, atol=0.01)
+        assert emulator.stats["plant_resets"] >= 1  # restarted where it lay (or at home), lifted by the servos
