@@ -105,6 +105,7 @@ class BackendConfig:
     reconnect_backoff_s: tuple[float, float] = (0.1, 2.0)  # first, max
     sim_seed: int = 0
     sim_substeps: int = 4
+    multi_target: bool | None = None  # Maestro Set Multiple Targets (0x9F): unset = probe; false on a Micro Maestro 6
 
 
 @dataclass(frozen=True)

@@ -147,3 +147,13 @@ def test_make_driver_picks_the_backend_and_checks_the_rate(rotary):
 
 def test_backoff_doubles_up_to_the_cap():
     assert list(itertools.islice(backoff_delays(0.1, 2.0), 7)) == pytest.approx([0.1, 0.2, 0.4, 0.8, 1.6, 2.0, 2.0])
+
+
+def test_multi_target_is_a_backend_key(rotary):
+    from stewart_rt.config import config_from_mapping
+
+    cfg = config_from_mapping({"backend": {"kind": "maestro", "port": "/dev/maestro-cmd", "multi_target": False}})
+    drv = make_driver(cfg, rotary, rate_hz=100.0)
+    assert drv.multi_target is False and drv.tick_bytes()[0] == 24 + 1
+    auto = make_driver(Config(backend=BackendConfig(kind="maestro", port="x")), rotary, rate_hz=100.0)
+    assert auto.multi_target is None  # probed at configure
