@@ -87,7 +87,9 @@ def test_driver_sends_exactly_the_documented_bytes(rotary, emulator):
 
 
 def test_pololu_protocol_addresses_the_device_number(rotary):
-    with BoardEmulator("maestro", rotary, baud=BAUD, feedback_channels=FEEDBACK, device_number=5) as emu:
+    with BoardEmulator(
+        "maestro", rotary, baud=BAUD, feedback_channels=FEEDBACK, device_number=5, record_bytes=256
+    ) as emu:
         drv = MaestroDriver(
             maestro_backend(emu.device_path, protocol="pololu", device_number=5), rotary, RATE_HZ, multi_target=True
         )
@@ -95,6 +97,13 @@ def test_pololu_protocol_addresses_the_device_number(rotary):
             pulses = np.full(6, 1550.0)
             run_ticks(drv, pulses, 3)
             np.testing.assert_allclose(emu.targets_us(), pulses)
+        # 1550 µs = 6200 quarter-µs = 0x1838: low 7 bits 0x38, high 7 bits 0x30
+        assert bytes(emu.received).startswith(
+            bytes([0xAA, 5, 0x21])
+            + b"".join(bytes([0xAA, 5, 0x10, ch]) for ch in FEEDBACK)
+            + bytes([0xAA, 5, 0x1F, 6, 0])
+            + bytes([0x38, 0x30]) * 6
+        )
         other = MaestroDriver(
             maestro_backend(emu.device_path, protocol="pololu", device_number=6), rotary, RATE_HZ, multi_target=True
         )
