@@ -41,9 +41,38 @@ PRM_SIZE = 16
 S_K, S_C, S_STALL, S_NOLOAD, S_DEADBAND, S_ARM_INERTIA = 0, 1, 2, 3, 4, 5
 
 # Matched disturbance (4, 6): offset, amplitude, ω, phase. Wrench (13,): F0 (3), M0 (3), axis (3), a, b, ω, φ.
+# Pulse table (7, 6), the servos' true calibration: home angle, PW0, gain (direction·rate), pulse min/max,
+# angle min/max.
+PULSE_HOME, PULSE_PW0, PULSE_GAIN, PULSE_MIN, PULSE_MAX, PULSE_AMIN, PULSE_AMAX = range(7)
+
+# integrate() takes three packed vectors, so a call from Python type-checks 8 arguments, not 22.
+# params: every constant parameter; io: state and command (written back on success); out: q, q̇, q̈, τ.
+PARAM_LAYOUT = {  # name: (offset, shape)
+    "prm": (0, (PRM_SIZE,)),
+    "base": (16, (6, 3)),
+    "anchors": (34, (6, 3)),
+    "beta": (52, (2, 6)),  # cos β, sin β
+    "inertia_body": (64, (3, 3)),
+    "servo": (73, (6, 6)),
+    "dist": (109, (4, 6)),
+    "wrench": (133, (13,)),
+    "pulse": (146, (7, 6)),
+}
+PARAMS_SIZE = 188
+IO_LAYOUT = {"y": (0, (13,)), "efforts": (13, (6,)), "targets": (19, (6,)), "pending": (25, (6,)), "frame": (31, (2,))}
+IO_SIZE = 33
 
 
-@njit(cache=True, nogil=True)
+def views(packed: np.ndarray, layout: dict) -> dict:
+    """Named numpy views into a packed vector (the Python side of the layouts above)."""
+    out = {}
+    for name, (offset, shape) in layout.items():
+        size = int(np.prod(shape))
+        out[name] = packed[offset : offset + size].reshape(shape)
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _servo_torque(angle, rate, target, k, c, db, stall, noload):  # pragma: no cover - compiled
     e = target - angle
     if e > db:
@@ -59,7 +88,7 @@ def _servo_torque(angle, rate, target, k, c, db, stall, noload):  # pragma: no c
     return min(max(tau, lower), upper)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _solve_spd6(A, b, x, Lc, z):  # pragma: no cover - compiled
     """Solve A x = b for a symmetric positive definite 6×6 A by Cholesky (scratch Lc, z). False if not PD."""
     Lc[:, :] = 0.0
@@ -87,7 +116,7 @@ def _solve_spd6(A, b, x, Lc, z):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _evaluate(
     y,
     t,
@@ -288,11 +317,13 @@ def _evaluate(
             if not abs(ratio) <= 1.0:
                 info[0] = i
                 return STATUS_ROD_OPEN
-            alpha = math.asin(ratio) - math.atan2(Nc, Mc)  # eq. 2.43
-            # cos α, sin α by the difference formulas: cos(asin ρ) = √(1 − ρ²), cos(atan2(N, M)) = M/K.
+            # α = asin(ρ) − atan2(N, M) (eq. 2.43), via the difference formulas with cos(asin ρ) = √(1 − ρ²)
+            # and cos(atan2(N, M)) = M/K: one atan2 instead of asin, atan2, cos and sin. Equal to eq. 2.43
+            # for |α| < π, which covers every servo angle.
             root = math.sqrt(1.0 - ratio * ratio)
             ca = (root * Mc + ratio * Nc) / Kc
             sa = (ratio * Mc - root * Nc) / Kc
+            alpha = math.atan2(sa, ca)
             n0 = d[0] - r_m * ca * cb
             n1 = d[1] - r_m * ca * sb
             n2 = d[2] - r_m * sa
@@ -351,7 +382,7 @@ def _evaluate(
     return STATUS_OK
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def scratch():  # pragma: no cover - compiled
     """Scratch arrays for :func:`_evaluate`, allocated once per call of :func:`integrate`."""
     return (
@@ -377,7 +408,7 @@ def scratch():  # pragma: no cover - compiled
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def evaluate(
     y,
     t,
@@ -425,38 +456,42 @@ def evaluate(
     )
 
 
-@njit(cache=True, nogil=True)
-def integrate(
-    y_io,
-    t0,
-    h,
-    n_sub,
-    prm,
-    base,
-    anchors,
-    beta,
-    inertia_body,
-    servo,
-    mode,
-    efforts,
-    targets_io,
-    pending,
-    frame_io,
-    dist,
-    wrench,
-    q,
-    q_dot,
-    q_ddot,
-    tau_out,
-    info,
-):  # pragma: no cover - compiled; covered by tests against the numpy engine
-    """Advance the state y_io by n_sub RK4 sub-steps of length h from time t0.
+@njit(cache=True, nogil=True, error_model="numpy")
+def _latch(targets, pending_pulses, pulse):  # pragma: no cover - compiled
+    """Targets from the pending pulses through the servos' own calibration (inverse eq. 2.51), clamped."""
+    for i in range(6):
+        pw = min(max(pending_pulses[i], pulse[PULSE_MIN, i]), pulse[PULSE_MAX, i])
+        a = pulse[PULSE_HOME, i] + (pw - pulse[PULSE_PW0, i]) / pulse[PULSE_GAIN, i]
+        targets[i] = min(max(a, pulse[PULSE_AMIN, i]), pulse[PULSE_AMAX, i])
 
-    Servo targets latch from ``pending`` at pulse frames: frame_io = [next frame time, period].
-    y_io, targets_io and frame_io are written back only on success; on a violation they keep
-    their values and info = [leg, sub-steps done]. Returns STATUS_*. After success q, q_dot,
-    q_ddot and tau_out describe the final state.
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def integrate(io, t0, h, n_sub, params, mode, out, info):  # pragma: no cover - compiled; tested against numpy
+    """Advance the state by n_sub RK4 sub-steps of length h from time t0.
+
+    ``io`` packs y, efforts, targets, pending pulses and frame = [next frame time, period]
+    (IO_LAYOUT); ``params`` packs the constants (PARAM_LAYOUT); ``out`` is (4, 6): q, q̇, q̈, τ.
+    Servo targets latch from the pending pulses at pulse frames. io is written back only on
+    success; on a violation it keeps its values and info = [leg, sub-steps done]. Returns STATUS_*.
     """
+    prm = params[0:16]
+    base = params[16:34].reshape((6, 3))
+    anchors = params[34:52].reshape((6, 3))
+    beta = params[52:64].reshape((2, 6))
+    inertia_body = params[64:73].reshape((3, 3))
+    servo = params[73:109].reshape((6, 6))
+    dist = params[109:133].reshape((4, 6))
+    wrench = params[133:146]
+    pulse = params[146:188].reshape((7, 6))
+    y_io = io[0:13]
+    efforts = io[13:19]
+    targets_io = io[19:25]
+    pending = io[25:31]
+    frame_io = io[31:33]
+    q = out[0]
+    q_dot = out[1]
+    q_ddot = out[2]
+    tau_out = out[3]
     y = y_io.copy()
     targets = targets_io.copy()
     frame = frame_io.copy()
@@ -468,8 +503,7 @@ def integrate(
     t = t0
     for step in range(n_sub):
         if mode == 2 and t >= frame[0] - 1e-12:
-            for i in range(6):
-                targets[i] = pending[i]
+            _latch(targets, pending, pulse)
             while frame[0] <= t + 1e-12:
                 frame[0] += frame[1]
         for s in range(4):

@@ -156,16 +156,15 @@ class Plant:
         self._rng = np.random.default_rng(self.seed)
         self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state)
         self._mode = MODE_LIMP
-        self._efforts = np.zeros(6)
-        self._targets = np.zeros(6)
-        self._pending = np.zeros(6)
-        self._frame = np.array([0.0, float(models[0].update_period_s)])
-        self._q = np.zeros(6)
-        self._q_dot = np.zeros(6)
-        self._q_ddot = np.zeros(6)
-        self._tau = np.zeros(6)
+        # State and command, packed for the kernel: y, efforts, targets (rad), pending pulses (µs), frame.
+        self._io = np.zeros(kernel.IO_SIZE)
+        io = kernel.views(self._io, kernel.IO_LAYOUT)
+        self._y, self._efforts, self._targets = io["y"], io["efforts"], io["targets"]
+        self._pending, self._frame = io["pending"], io["frame"]
+        self._frame[1] = float(models[0].update_period_s)
+        self._out = np.zeros((4, 6))
+        self._q, self._q_dot, self._q_ddot, self._tau = self._out
         self._info = np.zeros(2, dtype=np.int64)
-        self._y = np.zeros(13)
         self._time = 0.0
         self._payload_on = False
         self.reset(np.zeros(6))
@@ -175,7 +174,9 @@ class Plant:
     def _pack_kernel_arrays(self, disturbance, wrench) -> None:
         m = self._model
         pf = self.platform
-        prm = np.zeros(kernel.PRM_SIZE)
+        self._params = np.zeros(kernel.PARAMS_SIZE)
+        v = kernel.views(self._params, kernel.PARAM_LAYOUT)
+        prm = v["prm"]
         prm[kernel.P_ROTARY] = 1.0 if pf.is_rotary else 0.0
         prm[kernel.P_ARM] = pf.arm_length_m
         prm[kernel.P_ROD] = pf.rod_length_m
@@ -189,29 +190,37 @@ class Plant:
         prm[kernel.P_LMAX] = pf.leg_length_max_m if math.isfinite(pf.leg_length_max_m) else 1e300
         prm[kernel.P_SINGULAR] = SERVO_SINGULARITY_COSINE
         self._prm = prm
-        self._inertia_body = np.zeros((3, 3))
+        self._inertia_body = v["inertia_body"]
         self._set_body(self._base_body)
-        self._servo_table = np.ascontiguousarray(
-            np.stack(
-                [
-                    m.servo_stiffness,
-                    m.servo_damping,
-                    m.servo_stall_torque,
-                    m.servo_no_load_speed,
-                    m.servo_deadband_rad,
-                    m.arm_inertia_kgm2,
-                ]
-            )
+        self._servo_table = v["servo"]
+        self._servo_table[:] = np.stack(
+            [
+                m.servo_stiffness,
+                m.servo_damping,
+                m.servo_stall_torque,
+                m.servo_no_load_speed,
+                m.servo_deadband_rad,
+                m.arm_inertia_kgm2,
+            ]
         )
-        self._base = np.ascontiguousarray(pf.base_anchors, dtype=np.float64)
-        self._anchors = np.ascontiguousarray(pf.platform_anchors, dtype=np.float64)
-        self._beta = np.ascontiguousarray(np.stack([np.cos(pf.servo_beta_rad), np.sin(pf.servo_beta_rad)]))
-        self._dist = np.zeros((4, 6))
+        self._base, self._anchors, self._beta = v["base"], v["anchors"], v["beta"]
+        self._base[:] = pf.base_anchors
+        self._anchors[:] = pf.platform_anchors
+        self._beta[:] = np.stack([np.cos(pf.servo_beta_rad), np.sin(pf.servo_beta_rad)])
+        self._pulse_table = v["pulse"]
+        self._pulse_table[kernel.PULSE_GAIN] = 1.0
+        if self._pulse_map is not None:
+            mp = self._pulse_map
+            self._pulse_table[:] = np.stack(
+                [mp.home_angles_rad, mp.pw0_us, mp.direction * mp.rate_us_per_rad, mp.pulse_min_us,
+                 mp.pulse_max_us, self._angle_min, self._angle_max]
+            )  # fmt: skip
+        self._dist = v["dist"]
         if isinstance(disturbance, MatchedSinusoid):
             self._dist[:] = np.array(
                 [[disturbance.offset], [disturbance.amplitude], [disturbance.omega_rad_s], [disturbance.phase_rad]]
             )
-        self._wrench = np.zeros(13)
+        self._wrench = v["wrench"]
         if isinstance(wrench, AxialForce):
             self._wrench[6:9] = wrench.axis_body
             self._wrench[9:13] = (wrench.offset_n, wrench.amplitude_n, wrench.omega_rad_s, wrench.phase_rad)
@@ -254,7 +263,7 @@ class Plant:
         self._payload_on = False
         self._set_body(self._base_body)
         self._update_payload()
-        self._y = state_from_pose(self.platform, pose, twist)
+        self._y[:] = state_from_pose(self.platform, pose, twist)
         self._rng = np.random.default_rng(self.seed)
         self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state)
         self._frame[0] = 0.0
@@ -263,7 +272,7 @@ class Plant:
         if self.platform.is_rotary:
             m = self._model
             self._targets[:] = servo_target_for_torque(self._q, holding, m.servo_stiffness, m.servo_deadband_rad)
-            self._pending[:] = self._targets
+            self._pending[:] = self._pulse_map.raw_pulses(self._targets)
             self._mode = MODE_SERVO
         else:
             self._efforts[:] = holding
@@ -289,9 +298,7 @@ class Plant:
         pw = np.asarray(pulse_widths_us, dtype=float)
         if pw.shape != (6,) or not np.all(np.isfinite(pw)):
             raise ValueError(f"pulse_widths_us: expected 6 finite numbers, got {pulse_widths_us!r}")
-        mp = self._pulse_map
-        pw = np.clip(pw, mp.pulse_min_us, mp.pulse_max_us)
-        self._pending[:] = np.clip(mp.to_angles(pw), self._angle_min, self._angle_max)
+        self._pending[:] = pw  # converted through the true calibration when the next frame latches it
         if self._mode != MODE_SERVO:
             self._targets[:] = self._q  # a servo waking up holds where it is until its next frame
         self._mode = MODE_SERVO
@@ -400,30 +407,7 @@ class Plant:
         self._xi_dot = ev.twist_dot
 
     def _integrate_numba(self, h: float, n_sub: int) -> None:
-        status = kernel.integrate(
-            self._y,
-            self._time,
-            h,
-            n_sub,
-            self._prm,
-            self._base,
-            self._anchors,
-            self._beta,
-            self._inertia_body,
-            self._servo_table,
-            self._mode,
-            self._efforts,
-            self._targets,
-            self._pending,
-            self._frame,
-            self._dist,
-            self._wrench,
-            self._q,
-            self._q_dot,
-            self._q_ddot,
-            self._tau,
-            self._info,
-        )
+        status = kernel.integrate(self._io, self._time, h, n_sub, self._params, self._mode, self._out, self._info)
         if status != kernel.STATUS_OK:
             raise PlantEnvelopeError(self._status_message(status, int(self._info[0]), self._info[1] * h))
 
@@ -434,7 +418,7 @@ class Plant:
         t = t0
         for k in range(n_sub):
             if self._mode == MODE_SERVO and t >= frame[0] - 1e-12:
-                targets[:] = self._pending
+                targets[:] = self._latched_targets()
                 while frame[0] <= t + 1e-12:
                     frame[0] += frame[1]
             y, _ = rk4_step(
@@ -445,8 +429,14 @@ class Plant:
         ev = evaluate(
             self._model, y, self._mode, self._efforts, targets, self._disturbance_fn(t), self._wrench_fn(t, pose)
         )
-        self._y, self._targets[:], self._frame[:] = y, targets, frame
+        self._y[:], self._targets[:], self._frame[:] = y, targets, frame
         self._q[:], self._q_dot[:], self._q_ddot[:], self._tau[:] = ev.q, ev.q_dot, ev.q_ddot, ev.efforts
+
+    def _latched_targets(self) -> np.ndarray:
+        """Targets the servos take from the pending pulses (the numpy twin of ``kernel._latch``)."""
+        mp = self._pulse_map
+        pw = np.clip(self._pending, mp.pulse_min_us, mp.pulse_max_us)
+        return np.clip(mp.to_angles(pw), self._angle_min, self._angle_max)
 
     def _status_message(self, status: int, leg: int, elapsed: float) -> str:
         pf = self.platform
