@@ -69,7 +69,7 @@ def test_daemon_on_sim_holds_home():
     with Running(cfg, duration_s=1.5) as r:
         r.thread.join(timeout=30)
     s = r.summary
-    assert s.ticks >= 300 and s.backend == "sim" and s.closed_loop
+    assert s.ticks + s.missed_deadlines >= 370 and s.backend == "sim" and s.closed_loop
     rows = r.reader.read()
     assert len(rows) == s.ticks and rows.dropped == 0
     home = kin.home_servo_angles(cfg.platform)
@@ -168,12 +168,22 @@ def test_run_duration_json_summary():
     ):
         assert key in s
     assert s["backend"] == "sim" and s["closed_loop"] is True and s["log_messages"] is None
-    assert s["ticks"] >= 450 and s["rate_hz"] == 500.0
+    assert s["ticks"] + s["missed_deadlines"] >= 495 and s["rate_hz"] == 500.0  # every deadline: run or counted
 
 
 def test_sigterm_parks_and_exits_zero():
     p = subprocess.Popen(
-        [sys.executable, "-m", "stewart_rt.cli", "run", "--no-bus", "--no-realtime", "--json"],
+        [
+            sys.executable,
+            "-m",
+            "stewart_rt.cli",
+            "run",
+            "--no-bus",
+            "--no-realtime",
+            "--json",
+            "--controller",
+            "open-loop",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -187,7 +197,7 @@ def test_sigterm_parks_and_exits_zero():
     assert p.returncode == 0, err
     s = json.loads(out)
     assert s["state"] == "stopped" and s["ticks"] > 0
-    assert s["final_pose_error_m"] is not None and s["final_pose_error_m"] < 1e-3
+    assert s["final_pose_error_m"] is not None and s["final_pose_error_m"] < 5e-4  # parked at home
 
 
 @pytest.mark.parametrize(
