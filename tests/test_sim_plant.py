@@ -331,3 +331,21 @@ def test_bad_commands_are_one_line_errors(thesis):
         Plant(thesis, physics_dt=-1.0)
     with pytest.raises(ValueError, match="engine 'numba' needs"):
         Plant(thesis, engine="numba", actuator_disturbance=lambda t: np.zeros(6))
+
+
+def test_the_plant_shares_no_code_with_the_controllers_model():
+    import ast
+    from pathlib import Path
+
+    import sim_plant
+
+    forbidden = {"stewart_rt.dynamics", "stewart_rt.controllers", "stewart_rt.reference"}
+    for path in Path(sim_plant.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+            elif isinstance(node, ast.Import):
+                names = {a.name for a in node.names}
+            else:
+                continue
+            assert not names & forbidden, f"{path.name} imports {names & forbidden}"
