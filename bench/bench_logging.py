@@ -78,7 +78,7 @@ def loop_run(platform, seconds: float, mode: str, folder: Path) -> dict:
     for c in consumers:
         c.stop()
     cpu_s = time.process_time() - cpu0
-    t = result.timing
+    t = result.timing  # the loop's window: the last 4096 ticks
     m = min(t.n, t.size)
     out = {
         "mode": mode,
@@ -121,20 +121,30 @@ for k in range(len(ints)):
 """
 
 
-def crash_loss_ms(folder: Path, kills: int) -> list[float]:
-    """Recorded time lost by a SIGKILL: kill instant − stamp of the last tick on disk."""
+def crash_loss_ms(folder: Path, kills: int, group: bool) -> list[float]:
+    """Recorded time lost by a SIGKILL: kill instant − stamp of the last tick on disk. ``group``
+    kills the recorder's worker too (as systemd does), else the daemon process alone."""
     losses = []
     rng = np.random.default_rng(7)
     for j in range(kills):
-        path = folder / f"kill{j}.mcap"
-        proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, text=True)
+        path = folder / f"kill{j}-{group}.mcap"
+        proc = subprocess.Popen(
+            [sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, text=True, start_new_session=True
+        )
         proc.stdout.readline()
-        time.sleep(1.0 + rng.uniform(0, 0.5))
+        time.sleep(1.5 + rng.uniform(0, 0.5))
         killed_ns = time.time_ns()
-        proc.send_signal(signal.SIGKILL)
+        if group:
+            os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            proc.send_signal(signal.SIGKILL)
         proc.wait()
         proc.stdout.close()
-        log = read_log(path, warn=False)
+        for _ in range(600):  # an orphaned worker is still closing the log
+            log = read_log(path, warn=False)
+            if group or not log.truncated:
+                break
+            time.sleep(0.05)
         last = max(m.data["stamp_ns"] for m in log.topic("/timing"))
         losses.append((killed_ns - last) / 1e6)
     return losses
@@ -166,7 +176,10 @@ def main() -> None:
         folder = Path(tmp)
         loop_run(platform, 1.0, "off", folder)  # warm-up: kernel load, first allocations
         runs = {mode: loop_run(platform, args.seconds, mode, folder) for mode in ("off", "mcap", "mcap+rerun")}
-        losses = crash_loss_ms(folder, args.kills) if args.kills else []
+        losses = {
+            "daemon_and_worker": crash_loss_ms(folder, args.kills, group=True) if args.kills else [],
+            "daemon_alone": crash_loss_ms(folder, args.kills, group=False) if args.kills else [],
+        }
         replay = replay_throughput(platform, folder)
     base = runs["off"]
     report = {"runs": runs, "crash_loss_ms": losses, "replay_summary": replay}
@@ -195,11 +208,12 @@ def main() -> None:
                 "of the tick budget"
             )
         print(extra)
-    if losses:
-        print(
-            f"SIGKILL loss over {len(losses)} kills: median {np.median(losses):.1f} ms, max {max(losses):.1f} ms "
-            "of recorded time"
-        )
+    for what, ms in losses.items():
+        if ms:
+            print(
+                f"SIGKILL ({what}) loss over {len(ms)} kills: median {np.median(ms):.1f} ms, "
+                f"max {max(ms):.1f} ms of recorded time"
+            )
     print(
         f"replay --summary: {replay['median_msgs_per_s']:.0f} messages/s median "
         f"(min {replay['min']:.0f}) over a {replay['messages']}-message log"

@@ -17,19 +17,30 @@ Layout of a log (one JSON-Schema'd channel per stream, schemas from :mod:`stewar
 - metadata records ``stewart-rt`` (config, calibration, gains, version, host, ...) and
   ``platform`` (a mapping :func:`stewart_rt.geometry.platform_from_mapping` rebuilds).
 
-Crash loss: the recorder drains every ``flush_interval_s`` (20 ms), closes a chunk when it
-reaches ``chunk_size`` bytes or is ``max_chunk_age_s`` (50 ms) old, and flushes the file to the
-OS after each drain. A SIGKILL therefore loses at most ≈ flush interval + chunk age ≈ 70 ms of
-recorded time (tests/test_mcap_crash.py measures it; docs/logs.md states the figure).
+Encoding and writing run in a worker process (:class:`WorkerProcess`): mcap's writer is pure
+Python, and a thread of the loop's own interpreter would take the GIL from the loop for about
+0.1 ms of every tick. A thread in the daemon copies ring rows into the worker's pipe.
+
+Crash loss: the recorder forwards rows every ``flush_interval_s`` (20 ms); the writer closes a
+chunk when it reaches ``chunk_size`` bytes or is ``max_chunk_age_s`` (50 ms) old and hands the
+bytes to the OS after each batch. If the daemon alone is SIGKILLed the worker reads end of file
+and closes the log properly (at most the last 20 ms of rows, never forwarded, are lost); if both
+die, a log cut short loses at most its last chunk, ≈ 25 ms at 1 kHz (bench/bench_logging.py
+measures it; docs/logs.md states the figure).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import pickle
 import platform as _host_platform
 import socket
+import struct
+import subprocess
+import sys
 import threading
 import time
 import warnings
@@ -675,7 +686,138 @@ def write_run(
 
 
 # ---------------------------------------------------------------------------
-# The recorder thread
+# Worker processes: heavy consumers off the loop's interpreter
+
+
+def send_frame(stream: BinaryIO, obj: Any) -> None:
+    """Write one length-prefixed pickle frame."""
+    data = pickle.dumps(obj, protocol=5)
+    stream.write(struct.pack("<Q", len(data)))
+    stream.write(data)
+
+
+def recv_frame(stream: BinaryIO) -> Any:
+    """Read one frame; None at end of stream (the parent closed the pipe or died)."""
+    head = stream.read(8)
+    if len(head) < 8:
+        return None
+    (n,) = struct.unpack("<Q", head)
+    data = stream.read(n)
+    if len(data) < n:
+        return None
+    return pickle.loads(data)
+
+
+class WorkerProcess:
+    """A child Python process fed frames over its stdin, answering one JSON line on its stdout.
+
+    Why a process: the encoders (mcap's writer is pure Python, ≈ 10 µs a message) and Rerun's
+    bindings hold the GIL, and every millisecond they hold it is a millisecond the loop thread
+    may wait for. In a child they share no GIL with the loop; the parent thread only copies ring
+    rows into a pipe. If the parent dies, the child sees end of file and closes its output cleanly.
+    """
+
+    def __init__(self, entry: str, init: dict[str, Any]):
+        module, _, func = entry.rpartition(".")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", f"import {module}; {module}.{func}()"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            close_fds=True,
+        )
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self._stdin = self.proc.stdin
+        self.error: str | None = None
+        self.send(init)
+        self.flush()
+
+    def send(self, obj: Any) -> bool:
+        if self.error is not None:
+            return False
+        try:
+            send_frame(self._stdin, obj)
+            return True
+        except (BrokenPipeError, OSError, ValueError) as exc:
+            self.error = f"worker process gone ({type(exc).__name__}: {exc})"
+            return False
+
+    def flush(self) -> None:
+        if self.error is None:
+            try:
+                self._stdin.flush()
+            except (BrokenPipeError, OSError, ValueError) as exc:
+                self.error = f"worker process gone ({type(exc).__name__}: {exc})"
+
+    def close(self, timeout: float = 30.0) -> dict[str, Any]:
+        """Ask the worker to finish; its report (or an ``error`` entry)."""
+        self.send(("close",))
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+            return {"error": "worker process did not finish in time"}
+        try:
+            return json.loads(out.decode().strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            return {"error": self.error or f"worker process exited with code {self.proc.returncode} and no report"}
+
+
+def worker_stdio() -> tuple[BinaryIO, BinaryIO]:
+    """The worker's frame input and report output; stray prints go to stderr instead of the report."""
+    report = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+    with contextlib.suppress(OSError):
+        os.nice(5)  # the loop's process comes first
+    return sys.stdin.buffer, report  # type: ignore[return-value]
+
+
+def recorder_worker_main() -> None:
+    """Entry point of the recorder's worker process (see :class:`WorkerProcess`)."""
+    frames, report = worker_stdio()
+    init = recv_frame(frames)
+    from stewart_rt.geometry import platform_from_mapping
+
+    plat = init.pop("platform")
+    writer = LogWriter(platform=platform_from_mapping(plat) if plat else None, **init)
+    error = None
+    try:
+        while True:
+            frame = recv_frame(frames)
+            if frame is None or frame[0] == "close":
+                break
+            kind = frame[0]
+            if kind == "rows":
+                writer.write_rows(frame[1], frame[2], frame[3])
+            elif kind == "events":
+                writer.write_events(frame[1], frame[2])
+            elif kind == "status":
+                writer.write_status(frame[1])
+            elif kind == "stats":
+                writer.write_stats()
+            elif kind == "flush":
+                writer.flush()
+    except Exception as exc:  # reported to the parent, and the file still gets closed
+        error = f"{type(exc).__name__}: {exc}"
+    stats = writer.close()
+    line = (
+        json.dumps(
+            {
+                "paths": [str(p) for p in writer.paths],
+                "messages": writer.messages_written,
+                "stats": msgspec.to_builtins(stats),
+                "error": error,
+            }
+        )
+        + "\n"
+    )
+    with contextlib.suppress(BrokenPipeError, OSError):  # the parent may be gone: the log is closed anyway
+        report.write(line)
+        report.flush()
+
+
+# ---------------------------------------------------------------------------
+# The recorder
 
 
 @dataclass
@@ -687,10 +829,13 @@ class RecorderReport:
 
 
 class McapRecorder:
-    """Drains a ring reader (and an event cursor, and a status source) into MCAP on its own thread.
+    """Drains a ring reader (and an event cursor, and a status source) into MCAP.
 
-    The loop only ever commits rows to the ring; if this thread falls a whole ring behind, the
-    ring reader counts the lost rows and they go into ``/log_stats``.
+    A thread copies new rows out of the ring every ``flush_interval_s``; with ``isolate=True``
+    (the default) it hands them to a worker process that encodes and writes (no GIL shared with
+    the loop), else it writes them itself. The loop only ever commits rows to the ring; if the
+    recorder falls a whole ring behind, the reader counts the lost rows and they go into
+    ``/log_stats``.
     """
 
     def __init__(
@@ -709,54 +854,90 @@ class McapRecorder:
         flush_interval_s: float = 0.02,
         max_chunk_age_s: float = 0.05,
         max_rows_per_batch: int = 2048,
+        isolate: bool = True,
     ):
         self.ring_reader = ring_reader
         self.event_cursor = event_cursor
         self.status_source = status_source
         self.flush_interval_s = flush_interval_s
         self.max_rows_per_batch = max_rows_per_batch
-        self.writer = LogWriter(
-            path,
-            metadata,
-            platform=platform,
-            chunk_size=chunk_size,
-            rotate_size_bytes=rotate_size_bytes,
-            rotate_duration_s=rotate_duration_s,
-            tf_rate_hz=tf_rate_hz,
-            max_chunk_age_s=max_chunk_age_s,
-        )
+        options = {
+            "path": str(path),
+            "metadata": dict(metadata or {}),
+            "chunk_size": chunk_size,
+            "rotate_size_bytes": rotate_size_bytes,
+            "rotate_duration_s": rotate_duration_s,
+            "tf_rate_hz": tf_rate_hz,
+            "max_chunk_age_s": max_chunk_age_s,
+        }
+        self.writer: LogWriter | None = None
+        self.worker: WorkerProcess | None = None
+        if isolate:
+            self.worker = WorkerProcess(
+                "stewart_rt.mcap_log.recorder_worker_main",
+                {**options, "platform": platform_mapping(platform) if platform is not None else None},
+            )
+        else:
+            self.writer = LogWriter(platform=platform, **options)  # type: ignore[arg-type]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._last_status_key: tuple | None = None
         self._last_status_s = 0.0
         self._last_stats_s = time.monotonic()
+        self.rows_forwarded = 0
         self.error: str | None = None
         self._report: RecorderReport | None = None
 
     @property
     def paths(self) -> list[Path]:
-        return list(self.writer.paths)
+        if self._report is not None:
+            return list(self._report.paths)
+        return list(self.writer.paths) if self.writer is not None else []
 
     @property
     def messages_written(self) -> int:
-        return self.writer.messages_written
+        if self._report is not None:
+            return self._report.messages
+        return self.writer.messages_written if self.writer is not None else 0
 
     def start(self) -> McapRecorder:
         self._thread.start()
         return self
 
-    def stop(self, timeout: float = 10.0) -> RecorderReport:
+    def stop(self, timeout: float = 30.0) -> RecorderReport:
         """Drain what is left, close the file(s) and return what was written."""
         if self._report is not None:
             return self._report
         self._stop.set()
-        if self._thread.is_alive():
+        if self._thread.ident is not None:
             self._thread.join(timeout)
-        if not self._thread.is_alive() and self._thread.ident is None:
-            self._drain_all()  # never started: write what is there synchronously
-        stats = self.writer.close()
-        self._report = RecorderReport(self.writer.paths, self.writer.messages_written, stats, self.error)
+        else:
+            self._drain_all()  # never started: hand over what is there now
+        if self.worker is not None:
+            rep = self.worker.close(timeout)
+            stats = LogStats(**rep["stats"]) if rep.get("stats") else self._empty_stats()
+            error = rep.get("error") or self.worker.error or self.error
+            self._report = RecorderReport(
+                [Path(p) for p in rep.get("paths", [])], int(rep.get("messages", 0)), stats, error
+            )
+        else:
+            assert self.writer is not None
+            stats = self.writer.close()
+            self._report = RecorderReport(self.writer.paths, self.writer.messages_written, stats, self.error)
         return self._report
+
+    def _empty_stats(self) -> LogStats:
+        return LogStats(
+            stamp_ns=time.time_ns(),
+            rows_logged=0,
+            rows_dropped=0,
+            tick_gaps=0,
+            events_logged=0,
+            events_dropped=0,
+            first_tick=None,
+            last_tick=None,
+            segment=0,
+        )
 
     def __enter__(self) -> McapRecorder:
         return self.start()
@@ -772,24 +953,59 @@ class McapRecorder:
         except Exception as exc:  # a full disk must not take the daemon down; the report says why
             self.error = f"{type(exc).__name__}: {exc}"
 
+    # The same calls go to the local writer or, as frames, to the worker.
+    def _rows(self, ints: np.ndarray, floats: np.ndarray, dropped: int) -> None:
+        if self.worker is not None:
+            if len(ints) or dropped:
+                self.worker.send(("rows", ints, floats, dropped))
+        else:
+            assert self.writer is not None
+            self.writer.write_rows(ints, floats, dropped)
+        self.rows_forwarded += len(ints)
+
+    def _events(self, events: list[Event], dropped: int) -> None:
+        if self.worker is not None:
+            if events or dropped:
+                self.worker.send(("events", events, dropped))
+        else:
+            assert self.writer is not None
+            self.writer.write_events(events, dropped)
+
+    def _status(self, status: Status) -> None:
+        if self.worker is not None:
+            self.worker.send(("status", status))
+        else:
+            assert self.writer is not None
+            self.writer.write_status(status)
+
     def _drain_all(self) -> None:
-        w = self.writer
         if self.status_source is not None:
             self._poll_status()
         if self.event_cursor is not None:
             before = self.event_cursor.dropped_total
             events = self.event_cursor.read()
-            w.write_events(events, self.event_cursor.dropped_total - before)
+            self._events(events, self.event_cursor.dropped_total - before)
         while True:
             batch = self.ring_reader.read(self.max_rows_per_batch)
-            w.write_rows(batch.ints, batch.floats, batch.dropped)
+            self._rows(batch.ints, batch.floats, batch.dropped)
             if len(batch) < self.max_rows_per_batch:
                 break
         now = time.monotonic()
         if now - self._last_stats_s >= 1.0:
             self._last_stats_s = now
-            w.write_stats()
-        w.flush()
+            if self.worker is not None:
+                self.worker.send(("stats",))
+            else:
+                assert self.writer is not None
+                self.writer.write_stats()
+        if self.worker is not None:
+            self.worker.send(("flush",))
+            self.worker.flush()
+            if self.worker.error:
+                self.error = self.worker.error
+        else:
+            assert self.writer is not None
+            self.writer.flush()
 
     def _poll_status(self) -> None:
         status = self.status_source()  # type: ignore[misc]
@@ -806,7 +1022,7 @@ class McapRecorder:
         if key != self._last_status_key or now - self._last_status_s >= 1.0:
             self._last_status_key = key
             self._last_status_s = now
-            self.writer.write_status(status)
+            self._status(status)
 
 
 # ---------------------------------------------------------------------------

@@ -10,12 +10,14 @@ copies the new rows out of the ring and sends
 - a 3D view (base, servo arms, rods, platform plate and probe moving with the measured pose, the
   desired pose as a grey ghost), decimated to ``rate_3d_hz``.
 
-The loop only commits rows to the ring; it never waits on Rerun. A view that falls a whole ring
-behind loses rows and counts them (``rows_dropped``).
+The loop only commits rows to the ring; it never waits on Rerun: a thread copies rows into the
+pipe of a worker process that makes the Rerun calls. A view that falls a whole ring behind loses
+rows and counts them (``rows_dropped``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,15 @@ import rerun.blueprint as rrb
 
 from stewart_rt.geometry import Platform
 from stewart_rt.kinematics import absolute_position
-from stewart_rt.mcap_log import PoseTracker, leg_geometry, quaternion_from_euler
+from stewart_rt.mcap_log import (
+    PoseTracker,
+    WorkerProcess,
+    leg_geometry,
+    platform_mapping,
+    quaternion_from_euler,
+    recv_frame,
+    worker_stdio,
+)
 from stewart_rt.messages import ROW_INT_INDEX, ROW_SLICES
 
 APPLICATION_ID = "stewart-rt"
@@ -75,41 +85,24 @@ def open_recording(target: str, application_id: str = APPLICATION_ID) -> rr.Reco
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         rec.save(target, default_blueprint=bp)
     else:
-        raise ValueError(f"rerun target: expected spawn, connect[=HOST:PORT] or FILE.rrd, got {target!r}")
+        check_target(target)
     return rec
 
 
-class RerunView:
-    """Sends ring rows to Rerun from its own thread (or, with ``ring_reader=None``, from
-    :meth:`log_rows` calls, as replay does)."""
+class RerunScene:
+    """One Rerun recording of a platform: the static scene, then :meth:`log_rows` batches."""
 
-    def __init__(
-        self,
-        target: str,
-        platform: Platform,
-        ring_reader: Any = None,
-        *,
-        rate_3d_hz: float = 30.0,
-        flush_interval_s: float = 0.1,
-        max_rows_per_batch: int = 4096,
-    ):
+    def __init__(self, target: str, platform: Platform, *, rate_3d_hz: float = 30.0):
         if not rate_3d_hz > 0:
             raise ValueError("rate_3d_hz: must be > 0")
         self.target = target
         self.platform = platform
-        self.ring_reader = ring_reader
         self.period_3d_ns = int(1e9 / rate_3d_hz)
-        self.flush_interval_s = flush_interval_s
-        self.max_rows_per_batch = max_rows_per_batch
         self.rec = open_recording(target)
         self.rows_logged = 0
-        self.rows_dropped = 0
         self.frames_3d = 0
-        self.error: str | None = None
         self._poses = PoseTracker(platform)
         self._last_3d_ns: int | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._closed = False
         self._log_static()
 
@@ -197,7 +190,84 @@ class RerunView:
             level = "ERROR" if d["kind"] in ("fault", "estop") else "WARN" if d["kind"] == "rejection" else "INFO"
             self.rec.log("/events", rr.TextLog(f"{d['kind']}: {d['message']}", level=level))
 
-    # -- thread ----------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.rec.flush(timeout_sec=10.0)
+        self.rec.disconnect()
+
+
+def check_target(target: str) -> str:
+    """``target`` if it is one RerunView understands, else a ValueError naming it."""
+    if target in ("spawn", "connect") or target.startswith("connect=") or target.endswith(".rrd"):
+        return target
+    raise ValueError(f"rerun target: expected spawn, connect[=HOST:PORT] or FILE.rrd, got {target!r}")
+
+
+class RerunView:
+    """Follows a ring reader from its own thread and sends the rows to Rerun.
+
+    With ``isolate=True`` (the default when following a ring) the Rerun calls run in a worker
+    process (:class:`stewart_rt.mcap_log.WorkerProcess`): the bindings hold the GIL for up to
+    milliseconds at a time, which the loop thread would otherwise wait out. With
+    ``ring_reader=None`` rows come from :meth:`log_rows` calls instead (as replay does), in-process.
+    """
+
+    def __init__(
+        self,
+        target: str,
+        platform: Platform,
+        ring_reader: Any = None,
+        *,
+        rate_3d_hz: float = 30.0,
+        flush_interval_s: float = 0.1,
+        max_rows_per_batch: int = 4096,
+        isolate: bool = True,
+    ):
+        check_target(target)
+        if not rate_3d_hz > 0:
+            raise ValueError("rate_3d_hz: must be > 0")
+        self.target = target
+        self.ring_reader = ring_reader
+        self.flush_interval_s = flush_interval_s
+        self.max_rows_per_batch = max_rows_per_batch
+        self.rows_dropped = 0
+        self.error: str | None = None
+        self.scene: RerunScene | None = None
+        self.worker: WorkerProcess | None = None
+        if ring_reader is not None and isolate:
+            init = {"target": target, "platform": platform_mapping(platform), "rate_3d_hz": rate_3d_hz}
+            self.worker = WorkerProcess("stewart_rt.rerun_view.view_worker_main", init)
+        else:
+            self.scene = RerunScene(target, platform, rate_3d_hz=rate_3d_hz)
+        self._report: dict[str, Any] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    @property
+    def rows_logged(self) -> int:
+        return self.scene.rows_logged if self.scene is not None else int(self._report.get("rows_logged", 0))
+
+    @property
+    def frames_3d(self) -> int:
+        return self.scene.frames_3d if self.scene is not None else int(self._report.get("frames_3d", 0))
+
+    def log_rows(self, ints: np.ndarray, floats: np.ndarray) -> None:
+        if self.worker is not None:
+            if len(ints):
+                self.worker.send(("rows", ints, floats))
+        else:
+            assert self.scene is not None
+            self.scene.log_rows(ints, floats)
+
+    def log_events(self, events: list[Any]) -> None:
+        if self.worker is not None:
+            self.worker.send(("events", list(events)))
+        else:
+            assert self.scene is not None
+            self.scene.log_events(events)
 
     def start(self) -> RerunView:
         if self.ring_reader is None:
@@ -212,7 +282,9 @@ class RerunView:
             self.rows_dropped += batch.dropped
             self.log_rows(batch.ints, batch.floats)
             if len(batch) < self.max_rows_per_batch:
-                return
+                break
+        if self.worker is not None:
+            self.worker.flush()
 
     def _run(self) -> None:
         try:
@@ -222,25 +294,60 @@ class RerunView:
         except Exception as exc:  # a viewer that goes away must not take the daemon down
             self.error = f"{type(exc).__name__}: {exc}"
 
-    def stop(self, timeout: float = 10.0) -> None:
+    def stop(self, timeout: float = 30.0) -> None:
         """Send what is left and close the recording (an .rrd gets its footer)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
-        self.close()
+        self.close(timeout)
 
-    def close(self) -> None:
+    def close(self, timeout: float = 30.0) -> None:
         if self._closed:
             return
         self._closed = True
-        self.rec.flush(timeout_sec=10.0)
-        self.rec.disconnect()
+        if self.worker is not None:
+            self._report = self.worker.close(timeout)
+            self.error = self.error or self._report.get("error") or self.worker.error
+        else:
+            assert self.scene is not None
+            self.scene.close()
 
     def __enter__(self) -> RerunView:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.stop()
+        if self._thread is not None:
+            self.stop()
+        else:
+            self.close()
+
+
+def view_worker_main() -> None:
+    """Entry point of the view's worker process."""
+    import json
+
+    from stewart_rt.geometry import platform_from_mapping
+
+    frames, report = worker_stdio()
+    init = recv_frame(frames)
+    scene = RerunScene(init["target"], platform_from_mapping(init["platform"]), rate_3d_hz=init["rate_3d_hz"])
+    error = None
+    try:
+        while True:
+            frame = recv_frame(frames)
+            if frame is None or frame[0] == "close":
+                break
+            if frame[0] == "rows":
+                scene.log_rows(frame[1], frame[2])
+            elif frame[0] == "events":
+                scene.log_events(frame[1])
+    except Exception as exc:
+        error = f"{type(exc).__name__}: {exc}"
+    scene.close()
+    line = json.dumps({"rows_logged": scene.rows_logged, "frames_3d": scene.frames_3d, "error": error}) + "\n"
+    with contextlib.suppress(BrokenPipeError, OSError):
+        report.write(line)
+        report.flush()
 
 
 def _transform(platform: Platform, pose: np.ndarray) -> rr.Transform3D:

@@ -1,4 +1,8 @@
-"""A writer killed with SIGKILL leaves a log that the reader and `replay --summary` still read."""
+"""A recording daemon killed with SIGKILL leaves a log that the reader and `replay --summary` still read.
+
+The recorder writes from a worker process: killed alone, the daemon leaves a worker that closes
+the log properly; killed with its process group (as systemd does), it leaves a file cut short.
+"""
 
 import json
 import os
@@ -38,10 +42,13 @@ time.sleep(120)
 
 
 def start_child(path, n):
-    proc = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(path), str(n)], stdout=subprocess.PIPE, text=True, env=os.environ.copy()
+    return subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path), str(n)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=os.environ.copy(),
+        start_new_session=True,  # its own process group, so the test can kill it with its worker
     )
-    return proc
 
 
 def wait_line(proc, text, timeout_s=60.0):
@@ -75,10 +82,26 @@ def wait_for_ticks(path, at_least, timeout_s=30.0):
     pytest.fail(f"fewer than {at_least} ticks reached the disk")
 
 
-def kill9(proc):
-    proc.send_signal(signal.SIGKILL)
+def kill9(proc, group=True):
+    if group:
+        os.killpg(proc.pid, signal.SIGKILL)
+    else:
+        proc.send_signal(signal.SIGKILL)
     proc.wait(10)
     proc.stdout.close()
+
+
+def wait_closed(path, timeout_s=30.0):
+    """Until the log has its footer (the orphaned worker finished it)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if not read_log(path, warn=False).truncated:
+                return
+        except Exception:
+            pass
+        time.sleep(0.05)
+    pytest.fail("the worker never closed the log")
 
 
 def summary_json(path, capsys):
@@ -121,3 +144,20 @@ def test_killed_mid_stream_keeps_every_tick_before_the_last_chunk(tmp_path, caps
         assert abs(len(log.topic(topic)) - len(ticks)) <= 1, topic
     summary, _ = summary_json(path, capsys)
     assert summary["truncated"] and summary["ticks"] == len(ticks) and not summary["nothing_lost"]
+
+
+def test_daemon_killed_alone_leaves_its_worker_to_close_the_log(tmp_path, capsys):
+    path = tmp_path / "orphan.mcap"
+    proc = start_child(path, 60_000)
+    wait_line(proc, "recording")
+    wait_for_ticks(path, 300)
+    kill9(proc, group=False)
+    wait_closed(path)
+
+    log = read_log(path)
+    ticks = [m.data["tick"] for m in log.topic("/timing")]
+    assert len(ticks) >= 300 and ticks == list(range(len(ticks)))
+    stats = log.final_stats()
+    assert stats["final"] and stats["rows_logged"] == len(ticks) and stats["rows_dropped"] == 0
+    summary, _ = summary_json(path, capsys)
+    assert summary["log_complete"] and not summary["truncated"] and summary["ticks"] == len(ticks)

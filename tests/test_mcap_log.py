@@ -46,12 +46,14 @@ def quat_to_matrix(q):
     )
 
 
-def test_recorder_logs_every_ring_row_on_every_channel(tmp_path, rotary):
+@pytest.mark.parametrize("isolate", [True, False], ids=["worker-process", "in-thread"])
+def test_recorder_logs_every_ring_row_on_every_channel(tmp_path, rotary, isolate):
     n = 600
     ring, events = TelemetryRing(1024), EventRing()
     ints, floats = demo_rows(rotary, n)
     path = tmp_path / "run.mcap"
-    rec = McapRecorder(path, ring.reader(), events.cursor(), {"version": "test"}, platform=rotary).start()
+    meta = {"version": "test"}
+    rec = McapRecorder(path, ring.reader(), events.cursor(), meta, platform=rotary, isolate=isolate).start()
     feed(ring, ints[:300], floats[:300])
     events.put(m.Event(stamp_ns=int(ints[300, 1]), tick=300, kind="rejection", message="bad", reason="stale"))
     feed(ring, ints[300:], floats[300:])
