@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import select
+import shutil
 import subprocess
 import sys
 import time
@@ -24,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _stats import row, summary
 
+from drivers import DriverFault
 from drivers.maestro import MaestroDriver
 from drivers.serial_link import wire_time_s
 from stewart_rt import kinematics as kin
@@ -39,9 +41,20 @@ CASES = [
 ]
 
 
-def start_emulator(baud: int, feedback: tuple[int, ...]) -> tuple[subprocess.Popen, str]:
+def request_fifo(priority: int) -> bool:
+    """SCHED_FIFO for this process when permitted (as the daemon does); False when refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (PermissionError, OSError, AttributeError):
+        return False
+
+
+def start_emulator(baud: int, feedback: tuple[int, ...], fifo: bool) -> tuple[subprocess.Popen, str]:
     fb = ",".join(map(str, feedback)) or "none"
     cmd = [sys.executable, "-m", "stewart_rt.cli", "emulate-board", "--baud", str(baud), "--feedback-channels", fb]
+    if fifo and shutil.which("chrt"):
+        cmd = ["chrt", "-f", "70", *cmd]  # the board's threads wake promptly, like firmware would
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     ready, _, _ = select.select([proc.stdout], [], [], 60)
     if not ready:
@@ -50,9 +63,9 @@ def start_emulator(baud: int, feedback: tuple[int, ...]) -> tuple[subprocess.Pop
     return proc, proc.stdout.readline().strip()
 
 
-def run_case(name: str, baud: int, feedback: tuple[int, ...], fraction: float, duration_s: float) -> dict:
+def run_case(name: str, baud: int, feedback: tuple[int, ...], fraction: float, duration_s: float, fifo: bool) -> dict:
     platform = load_preset("rotary")
-    proc, port = start_emulator(baud, feedback)
+    proc, port = start_emulator(baud, feedback, fifo)
     try:
         cfg = BackendConfig(kind="maestro", port=port, baud=baud, feedback_channels=feedback)
         limit = MaestroDriver(cfg, platform, 1.0, multi_target=True).max_rate_hz
@@ -62,6 +75,7 @@ def run_case(name: str, baud: int, feedback: tuple[int, ...], fraction: float, d
         n = int(duration_s * rate)
         reads, writes, lateness = [], [], []
         missed = 0
+        faults: list[str] = []
         home = kin.home_servo_angles(platform)
         with drv:
             clock = time.perf_counter
@@ -76,16 +90,21 @@ def run_case(name: str, baud: int, feedback: tuple[int, ...], fraction: float, d
                     pass
                 start = clock()
                 lateness.append(start - deadline)
-                drv.read()
-                mid = clock()
-                # a slow sway so every frame carries new targets (mapping not timed: it is the loop's work)
-                angles = home + 0.05 * np.sin(2 * np.pi * 0.5 * slot * period + np.arange(6))
-                pulses = drv.mapper.to_pulses(angles).pulse_widths_us
-                before_write = clock()
-                drv.write(pulse_widths_us=pulses)
-                end = clock()
-                reads.append(mid - start)
-                writes.append(end - before_write)
+                try:
+                    drv.read()
+                    mid = clock()
+                    # a slow sway so every frame carries new targets (mapping not timed: it is the loop's work)
+                    angles = home + 0.05 * np.sin(2 * np.pi * 0.5 * slot * period + np.arange(6))
+                    pulses = drv.mapper.to_pulses(angles).pulse_widths_us
+                    before_write = clock()
+                    drv.write(pulse_widths_us=pulses)
+                    end = clock()
+                    reads.append(mid - start)
+                    writes.append(end - before_write)
+                except DriverFault as exc:  # e.g. a reply later than the read timeout: reconnect, as the daemon does
+                    faults.append(str(exc))
+                    drv.reconnect()
+                    end = clock()
                 # like the daemon's loop: a late tick skips the slots it overran instead of bursting
                 next_slot = int((end - t0) / period) + 1
                 missed += max(0, next_slot - slot - 1)
@@ -109,6 +128,7 @@ def run_case(name: str, baud: int, feedback: tuple[int, ...], fraction: float, d
         "frames_per_s": ticks / elapsed,
         "ratio_to_wire_limit": ticks / elapsed / limit,
         "missed_deadlines": missed,
+        "faults": faults,
         "read_us": summary(reads_us),
         "read_wire_time_us": wire_time_s(4 * n_fb, baud) * 1e6,  # both ways summed: the rate budget
         "read_wire_time_full_duplex_us": wire_time_s(2 * n_fb + 2, baud) * 1e6 if n_fb else 0.0,
@@ -120,13 +140,18 @@ def run_case(name: str, baud: int, feedback: tuple[int, ...], fraction: float, d
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per case (default 10)")
+    ap.add_argument("--no-realtime", action="store_true", help="do not request SCHED_FIFO (loop 80, emulator 70)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    results = [run_case(name, baud, fb, frac, args.duration) for name, baud, fb, frac in CASES]
+    fifo = not args.no_realtime and request_fifo(80)
+    results = [run_case(name, baud, fb, frac, args.duration, fifo) for name, baud, fb, frac in CASES]
+    for r in results:
+        r["sched_fifo"] = fifo
     if args.json:
         print(json.dumps(results, indent=2))
         return
-    print(f"maestro backend through the emulator (subprocess), {args.duration:g} s per case, pid {os.getpid()}")
+    sched = "SCHED_FIFO (loop 80, emulator 70)" if fifo else "SCHED_OTHER"
+    print(f"maestro backend through the emulator (subprocess), {args.duration:g} s per case, {sched}")
     for r in results:
         print(
             f"\n{r['case']}: busiest tick {r['tick_bytes_sent']} + {r['tick_bytes_received']} bytes, "
@@ -134,7 +159,8 @@ def main() -> None:
         )
         print(
             f"  frames/s {r['frames_per_s']:.1f} = {r['ratio_to_wire_limit']:.3f} × wire limit, "
-            f"{r['missed_deadlines']} missed deadlines (skipped slots), {r['ticks']} ticks"
+            f"{r['missed_deadlines']} missed deadlines (skipped slots), {r['ticks']} ticks, "
+            f"{len(r['faults'])} driver faults (reconnected)"
         )
         print("  " + row("read (pots + error poll)", r["read_us"]))
         print("  " + row("write (target frame)", r["write_us"]))
