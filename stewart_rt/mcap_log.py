@@ -900,6 +900,16 @@ class McapRecorder:
             return self._report.messages
         return self.writer.messages_written if self.writer is not None else 0
 
+    @property
+    def files(self) -> list[str]:
+        """The log files written (after :meth:`stop`; rotation names them as it goes)."""
+        return [str(p) for p in self.paths]
+
+    @property
+    def dropped(self) -> int:
+        """Ring rows lost before the recorder read them (also in the log's ``/log_stats``)."""
+        return int(getattr(self.ring_reader, "dropped_total", 0))
+
     def start(self) -> McapRecorder:
         self._thread.start()
         return self
