@@ -6,9 +6,10 @@ Keys live under ``stewart/<name>/`` (:class:`Keys`; the full table is in docs/ze
   sample's payload goes straight to ``ports.on_*_payload(bytes)`` on Zenoh's callback thread; those
   decode, validate and hand over through a :class:`stewart_rt.handoff.LatestBox`, so the control
   loop never waits on Zenoh;
-- outputs, from one publisher thread: ``state/telemetry`` (every tick by default, or decimated to
-  ``telemetry_rate_hz`` on the rows' own stamps), ``state/status`` (on new events and state
-  changes, and at 1 Hz) and ``state/events`` (one message per Event);
+- outputs, from one publisher thread, all with congestion control BLOCK: ``state/telemetry``
+  (every tick by default, or decimated to ``telemetry_rate_hz`` on the rows' own stamps),
+  ``state/status`` (on new events and state changes, and at 1 Hz) and ``state/events`` (one
+  message per Event);
 - queryables ``status``, ``config`` and ``gains`` (read-only JSON), and the liveliness token ``alive``.
 
 The publisher thread drains ``ports.ring`` through its own reader; if it ever falls a whole ring
@@ -184,8 +185,13 @@ class ZenohBus:
             raise ValueError(str(exc)) from None
         s, k = self.session, self.keys
         self._reader = self.ports.ring.reader()  # telemetry from now on
+        # BLOCK even for telemetry: DROP silently loses bursts (SPEC §8), while a blocked put only
+        # holds this thread; the ring absorbs it and any rows the loop laps are counted.
         self._telemetry_pub = s.declare_publisher(
-            k.telemetry, encoding=JSON, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA
+            k.telemetry,
+            encoding=JSON,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.DATA,
         )
         reliable = {"encoding": JSON, "congestion_control": zenoh.CongestionControl.BLOCK}
         self._status_pub = s.declare_publisher(k.status, priority=zenoh.Priority.DATA_HIGH, **reliable)
@@ -338,3 +344,24 @@ def _finite(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [_finite(v) for v in obj]
     return obj
+
+
+def discover_platforms(session: zenoh.Session, timeout_s: float, settle_s: float = 0.25) -> list[str]:
+    """Names of the daemons whose liveliness token this session sees, once the set stops growing.
+
+    Gossip connects a new peer to the daemons one by one, so one look right after opening may see
+    only the first; poll until the set has been stable for ``settle_s`` (bounded by ``timeout_s``).
+    """
+    deadline = time.monotonic() + max(0.0, timeout_s)
+    seen: set[str] = set()
+    stable_since = time.monotonic()
+    while True:
+        remaining = deadline - time.monotonic()
+        replies = session.liveliness().get(Keys("*").alive, timeout=max(0.05, min(0.5, remaining)))
+        names = {name_of_key(r.ok.key_expr) for r in replies if r.ok is not None}
+        now = time.monotonic()
+        if names != seen:
+            seen, stable_since = names, now
+        if (seen and now - stable_since >= settle_s) or now >= deadline:
+            return sorted(seen)
+        time.sleep(0.05)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -135,3 +136,21 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
 
 def client_session_from_args(args: argparse.Namespace) -> zenoh.Session:
     return open_client_session(config_file=args.zenoh_config, connect=args.connect, listen=args.listen)
+
+
+def wait_for_match(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float, poll_s: float = 0.005) -> bool:
+    """Wait (bounded) until a publisher has a subscriber, or a querier a queryable, to talk to."""
+    deadline = time.monotonic() + max(0.0, timeout_s)
+    while True:
+        if entity.matching_status.matching:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)
+
+
+def reach_hint(args: argparse.Namespace) -> str:
+    """Where a client looked, for "nobody answered" errors."""
+    if args.zenoh_config:
+        return f"with zenoh config {args.zenoh_config}"
+    return "via " + ", ".join(args.connect or [DEFAULT_ENDPOINT])

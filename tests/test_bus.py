@@ -157,13 +157,10 @@ def test_a_wildcard_estop_stops_every_platform(make_bus, sessions):
     left, _, endpoint = make_bus("left")
     right, _, _ = make_bus("right", connect=(endpoint,))
     client = sessions(endpoint)
-    pub = publisher(client, Keys("left").estop)
-    assert wait_until(lambda: pub.matching_status.matching)
-    client.put(
-        Keys("*").estop,
-        encode(EStop(stamp_ns=time.time_ns(), engage=True)),
-        congestion_control=zenoh.CongestionControl.BLOCK,
-    )
+    for name in ("left", "right"):  # gossip has connected us to both daemons
+        publisher(client, Keys(name).estop)
+    stop = encode(EStop(stamp_ns=time.time_ns(), engage=True))
+    client.put(Keys("*").estop, stop, congestion_control=zenoh.CongestionControl.BLOCK)
     assert wait_until(lambda: left.estop and right.estop)
 
 
