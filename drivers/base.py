@@ -262,7 +262,13 @@ class Driver(ABC):
         self.shutdown()
 
     def shutdown(self) -> None:
-        """Leave the hardware safe: park at home, relax, deactivate, clean up. Never raises DriverError."""
+        """Leave the hardware safe: park at home, relax, deactivate, clean up. Never raises DriverError.
+
+        Tried from ``ERROR`` too: a board that reported an error still listens; on a vanished port
+        the first failed write ends the attempt.
+        """
+        if self.state is State.ERROR:
+            self.state = State.ACTIVE
         if self.state is State.ACTIVE:
             for step in (self.park, self.relax):
                 try:

@@ -254,3 +254,16 @@ def test_limp_servos_let_the_platform_sag_to_rest_and_pulses_lift_it_back(rotary
         )
         np.testing.assert_allclose(fb.actuator_positions, home, atol=0.01)
         assert emulator.stats["plant_resets"] >= 1  # restarted where it lay (or at home), lifted by the servos
+
+
+def test_leaving_after_a_board_error_still_parks_and_relaxes(rotary, emulator):
+    drv = MaestroDriver(maestro_backend(emulator.device_path, error_poll_divider=1), rotary, RATE_HZ)
+    offset = drv.home_pulses_us + 40.0
+    with pytest.raises(BoardError), drv:
+        run_ticks(drv, offset, 3)
+        emulator.inject_error(1 << 0)
+        run_ticks(drv, offset, 3)
+    assert emulator.wait_idle()
+    pulses = [p for _, p in emulator.history]
+    np.testing.assert_array_equal(pulses[-1], np.zeros(6))
+    np.testing.assert_allclose(pulses[-2], drv.home_pulses_us)
