@@ -1174,6 +1174,71 @@ def find_segments(path: str | os.PathLike) -> list[Path]:
     return sorted(p.parent.glob(f"{p.stem}_*{p.suffix or '.mcap'}"))
 
 
+def rows_from_record(
+    record: Any, rate_hz: float, *, start_ns: int | None = None, state: str = "running"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ring rows of a simulated run (a :class:`stewart_rt.simulation.RunRecord`), so that
+    ``stewart-rt simulate --log`` writes the format the daemon writes.
+
+    Deviations from a daemon's rows, because a simulation has no loop clock and knows the truth:
+    stamps are ``start_ns`` (default now) + simulated time; ``measured_pose`` is the plant's true
+    pose; ``error`` is the controller's error (from measurements); ``qd_desired`` is the central
+    difference of ``q_desired``; ``error_integral`` the running sum e·dt; lateness and compute 0.
+    """
+    from stewart_rt.messages import ROW_FLOATS, ROW_INTS
+
+    t = np.asarray(record.t, dtype=float)
+    n = t.size
+    s = ROW_SLICES
+    start = time.time_ns() if start_ns is None else start_ns
+    ints = np.zeros((n, ROW_INTS), dtype=np.int64)
+    floats = np.zeros((n, ROW_FLOATS))
+    ints[:, ROW_INT_INDEX["tick"]] = np.arange(n)
+    ints[:, ROW_INT_INDEX["stamp_ns"]] = start + np.round(t * 1e9).astype(np.int64)
+    ints[:, ROW_INT_INDEX["state_code"]] = STATES.index(state)
+    dt = 1.0 / rate_hz
+    floats[:, s["setpoint_pose"]] = record.pose_desired
+    floats[:, s["desired_pose"]] = record.pose_desired
+    floats[:, s["measured_pose"]] = record.pose_true
+    floats[:, s["q_desired"]] = record.q_desired
+    floats[:, s["qd_desired"]] = np.gradient(record.q_desired, dt, axis=0) if n > 1 else 0.0
+    floats[:, s["q_measured"]] = record.q_measured
+    floats[:, s["error"]] = record.e
+    floats[:, s["error_rate"]] = record.e_dot
+    floats[:, s["error_integral"]] = np.cumsum(record.e, axis=0) * dt
+    floats[:, s["sliding_surface"]] = record.s
+    floats[:, s["twisting_state"]] = record.w
+    floats[:, s["effort"]] = record.effort
+    floats[:, s["pulse_widths_us"]] = np.nan if record.pulses is None else record.pulses
+    floats[:, s["clamped"]] = 0.0
+    floats[:, s["period_us"]] = 1e6 * dt
+    floats[:, s["lateness_us"]] = 0.0
+    floats[:, s["compute_us"]] = 0.0
+    return ints, floats
+
+
+def write_simulation(path: str | os.PathLike, result: Any, metadata: dict[str, str] | None = None) -> LogStats:
+    """Write a :class:`stewart_rt.simulation.RunResult` as an MCAP log in the daemon's format."""
+    ints, floats = rows_from_record(result.record, result.rate_hz, state="fault" if result.diverged else "running")
+    meta = {
+        "source": "stewart-rt simulate",
+        "scenario": str(result.scenario),
+        "controller": str(result.controller),
+        "backend": "simulation",
+        "rate_hz": str(result.rate_hz),
+        "platform": result.platform.name,
+        **default_metadata(platform=result.platform),
+        **(metadata or {}),
+    }
+    events = []
+    if result.diverged:
+        stamp = int(ints[-1, ROW_INT_INDEX["stamp_ns"]]) if len(ints) else time.time_ns()
+        events.append(
+            Event(stamp_ns=stamp, tick=max(len(ints) - 1, 0), kind="fault", message=f"diverged: {result.reason}")
+        )
+    return write_run(path, ints, floats, events, meta, platform=result.platform)
+
+
 def demo_rows(
     platform: Platform,
     n: int,

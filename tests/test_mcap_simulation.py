@@ -1,0 +1,40 @@
+"""A simulated run written as an MCAP log: the daemon's format, so one replay tool reads both."""
+
+import jsonschema
+import numpy as np
+import pytest
+
+from stewart_rt.config import load_preset
+from stewart_rt.controllers import make_controller
+from stewart_rt.gains import load_gains
+from stewart_rt.mcap_log import TELEMETRY_TOPICS, read_log, write_simulation
+from stewart_rt.replay import summarize
+from stewart_rt.simulation import default_rate_hz, load_scenario, precompute_references, run_closed_loop
+from stewart_rt.trajectories import make_trajectory
+
+
+@pytest.mark.parametrize("scenario_name", ["thesis-nominal", "probe-nominal"])
+def test_simulation_log_has_every_tick_and_validates(tmp_path, scenario_name):
+    scenario = load_scenario(scenario_name)
+    platform = load_preset(scenario.preset)
+    rate = default_rate_hz(platform)
+    ctl = make_controller("pb-sismc", platform, load_gains(None, platform, rate), rate)
+    refs = precompute_references(platform, make_trajectory(scenario.trajectory, platform), rate, 0.25)
+    result = run_closed_loop(platform, scenario.make_plant(platform, seed=0), ctl, refs, rate, scenario=scenario.name)
+    n = result.record.t.size
+
+    write_simulation(tmp_path / "sim.mcap", result)
+    log = read_log(tmp_path / "sim.mcap")
+    for topic in TELEMETRY_TOPICS:
+        assert len(log.topic(topic)) == n, topic
+    for topic, msgs in log.messages.items():
+        validator = jsonschema.Draft202012Validator(log.schemas[topic][1])
+        for msg in msgs:
+            validator.validate(msg.data)
+    summary = summarize(log)
+    assert summary["ticks"] == n and summary["nothing_lost"] and summary["controller"] == "pb-sismc"
+    assert summary["rate_hz"] == pytest.approx(rate)
+    effort = np.array([m.data["effort"] for m in log.topic("/effort")])
+    np.testing.assert_array_equal(effort, result.record.effort)
+    has_pulses = result.record.pulses is not None
+    assert (summary["chattering"]["pulse_tv_us_per_s"] is not None) == has_pulses
