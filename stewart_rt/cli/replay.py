@@ -25,9 +25,9 @@ def register(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerun", metavar="spawn|connect[=ADDR]", default="spawn", help="with --to rerun: viewer target")
     p.add_argument("--setpoints", action="store_true", help="with --to zenoh: republish the recorded setpoints")
     p.add_argument("--name", default=None, help="with --to zenoh: keys under stewart/<name>/ (default: the log's)")
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on")
-    p.add_argument("--zenoh-config", metavar="FILE", help="full Zenoh JSON5 config")
+    from stewart_rt.zenoh_config import add_zenoh_args
+
+    add_zenoh_args(p)
 
 
 def _files(args: argparse.Namespace) -> list[Path]:
@@ -57,22 +57,13 @@ def _read(args: argparse.Namespace):
 
 
 def open_zenoh_session(args: argparse.Namespace):
-    """A Zenoh peer on loopback with multicast scouting off, plus any --connect/--listen endpoints."""
-    import zenoh
+    """A loopback Zenoh peer (multicast scouting off) connecting to the daemon's endpoint or --connect."""
+    from stewart_rt.zenoh_config import ZenohConfigError, client_session_from_args
 
     try:
-        if args.zenoh_config:
-            conf = zenoh.Config.from_file(args.zenoh_config)
-        else:
-            conf = zenoh.Config()
-            conf.insert_json5("mode", json.dumps("peer"))
-            conf.insert_json5("scouting/multicast/enabled", "false")
-            conf.insert_json5("listen/endpoints", json.dumps(args.listen or ["tcp/127.0.0.1:0"]))
-            if args.connect:
-                conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-        return zenoh.open(conf)
-    except Exception as exc:  # zenoh raises its own ZError for bad endpoints and files
-        raise CliError(f"cannot open a Zenoh session: {exc}") from None
+        return client_session_from_args(args)
+    except ZenohConfigError as exc:
+        raise CliError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:
