@@ -219,7 +219,7 @@ class Daemon:
             backend=self.driver.kind,
             closed_loop=self._closed_loop,
             feedback=self.feedback,
-            realtime=self.realtime,
+            realtime=loop.result.realtime if loop and loop.result.realtime else self.realtime,
             rate_hz=self.rate_hz,
             faults=list(self.faults[-10:]),
             last_rejection=self.last_rejection,

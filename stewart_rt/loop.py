@@ -43,6 +43,29 @@ def request_realtime(priority: int = 80, lock_memory: bool = True) -> str:
     return ", ".join(got)
 
 
+def promote_other_threads(priority: int = 1) -> int:
+    """Put every other thread of this process under SCHED_FIFO at a low priority.
+
+    Why: the loop shares the GIL with the threads that publish and log. An ordinary-priority
+    thread that is preempted by another process while holding the GIL would stall the
+    real-time loop for a whole time slice (priority inversion through the GIL). Threads that
+    only wake to move a few messages are safe at FIFO priority 1. Returns how many were promoted.
+    """
+    me = threading.get_native_id()
+    done = 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return 0
+    for tid in tids:
+        if tid == me:
+            continue
+        with contextlib.suppress(PermissionError, OSError, AttributeError):
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            done += 1
+    return done
+
+
 def drop_realtime() -> None:
     """Return the calling thread to SCHED_OTHER (used by helper threads and at shutdown)."""
     with contextlib.suppress(PermissionError, OSError, AttributeError):
@@ -143,6 +166,9 @@ class FixedRateLoop:
     ) -> LoopResult:
         res = self.result
         res.realtime = request_realtime(self.fifo_priority) if self.realtime else "SCHED_OTHER (not requested)"
+        if self.realtime and res.realtime.startswith("SCHED_FIFO"):
+            n = promote_other_threads(1)
+            res.realtime += f", {n} helper threads at FIFO 1"
         # Threads that log and publish hold the GIL for at most this long before the loop gets it back.
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(1e-4)
