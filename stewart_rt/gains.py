@@ -70,8 +70,8 @@ class ControllerGains:
         out: dict[str, Any] = {}
         for k in GAIN_VECTORS:
             v = getattr(self, k)
-            if k == "st_alpha" and np.all(v == 1.0):
-                continue
+            if (k == "st_alpha" and np.all(v == 0.25)) or (k == "st_gamma" and np.all(v == 1.0)):
+                continue  # defaults
             if np.any(v != 0):
                 out[k] = float(v[0]) if np.all(v == v[0]) else [float(x) for x in v]
         out["velocity_filter_hz"] = float(self.velocity_filter_hz)

@@ -12,6 +12,8 @@ The controller sees only ``plant.measure()``. The plant's true state is read onl
 run. Per-leg errors are reported in metres: leg length on the thesis preset, arc length at the
 servo arm tip (r_m·e_α) on the rotary preset, so ``*_m`` keys keep their meaning.
 A run that leaves the plant's envelope or turns non-finite ends early with ``diverged = True``.
+Chattering metrics (effort TV, HF share, pulse TV) use t ≥ 1 s, the window of the max |e| figure,
+so the start-up transient (eq. 4.1 asks for 1.6 m/s at t = 0 from rest) does not swamp them.
 """
 
 from __future__ import annotations
@@ -45,6 +47,39 @@ THESIS_MAX_ERROR_M: dict[str, dict[str, list[float]]] = {
     },
 }
 THESIS_TABLE = {"thesis-nominal": "4.3", "thesis-payload": "4.4", "thesis-payload-disturbance": "4.5"}
+#: the order ``simulate --controller all`` runs them in
+ALL_CONTROLLERS = ("pb-sismc", "pb-ismc", "pid-ct", "pd+", "open-loop")
+
+
+class ScenarioError(ValueError):
+    """An unknown scenario name, or sim_plant's scenarios missing."""
+
+
+def scenario_names() -> list[str]:
+    try:
+        from sim_plant.scenarios import SCENARIOS
+    except ImportError as exc:
+        raise ScenarioError(f"sim_plant.scenarios is not available ({exc})") from None
+    return list(SCENARIOS)
+
+
+def load_scenario(name: str):
+    """``sim_plant.scenarios.make_scenario(name)``, with a one-line error for unknown names."""
+    names = scenario_names()
+    if name not in names:
+        raise ScenarioError(f"--scenario: unknown {name!r} (expected one of {', '.join(names)})")
+    from sim_plant.scenarios import make_scenario
+
+    return make_scenario(name)
+
+
+def default_rate_hz(platform: Platform) -> float:
+    """The loop rate the shipped gains are tuned for: 1 kHz on force legs, 500 Hz on RC servos.
+
+    RC servos latch a new pulse only every few ms (3 ms digital, 20 ms analog; SPEC §8), and the
+    daemon holds 500 Hz with margin; the thesis's targets are stated at 1 kHz.
+    """
+    return 500.0 if platform.is_rotary else 1000.0
 
 
 @dataclass
@@ -99,6 +134,11 @@ class RunResult:
 
         none6 = [None] * 6
         tm = metrics.tracking_metrics(r.t, err) if ok else {}
+        # Chattering is scored after the start-up transient, over the window of the max |e| figure.
+        steady = r.t >= 1.0 - 1e-12
+        if np.count_nonzero(steady) < 2:
+            steady = np.ones_like(r.t, dtype=bool)
+        ts, us = r.t[steady], r.effort[steady]
         pos_err, rot_err = pose_errors(r.pose_desired, r.pose_true)
         after = r.t >= 1.0 - 1e-12
         return {
@@ -111,10 +151,10 @@ class RunResult:
             "rms_error_m": legs(tm["rms_error"]) if ok else none6,
             "iae_m_s": legs(tm["iae"]) if ok else none6,
             "itae_m_s2": legs(tm["itae"]) if ok else none6,
-            "effort_tv_per_s": legs(metrics.total_variation_per_s(r.t, r.effort)) if ok else none6,
-            "effort_hf_fraction": legs(metrics.high_frequency_fraction(r.t, r.effort)) if ok else none6,
+            "effort_tv_per_s": legs(metrics.total_variation_per_s(ts, us)) if ok else none6,
+            "effort_hf_fraction": legs(metrics.high_frequency_fraction(ts, us)) if ok else none6,
             "pulse_tv_us_per_s": (
-                legs(metrics.total_variation_per_s(r.t, r.pulses)) if (ok and r.pulses is not None) else None
+                legs(metrics.total_variation_per_s(ts, r.pulses[steady])) if (ok and r.pulses is not None) else None
             ),
             "max_pose_error_after_1s": {
                 "position_m": float(np.max(pos_err[after])) if np.any(after) else None,

@@ -1,0 +1,169 @@
+"""`stewart-rt tune`: PSO gain tuning (eq. 3.67–3.69, Table 3.1) over a scenario; writes a gains TOML.
+
+The TOML starts from ``--gains`` (default: the shipped set for the preset and rate), replaces
+the tuned controller's table, and records the command that made it in its header, so
+``simulate --gains FILE`` and ``run --config`` load it directly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from stewart_rt.cli.common import CliError, print_json
+from stewart_rt.gains import GAIN_VECTORS, Gains, GainsError, load_gains, write_gains_file
+from stewart_rt.simulation import THESIS_MAX_ERROR_M, ScenarioError, default_rate_hz, load_scenario
+
+TUNABLE = ("pb-sismc", "pb-ismc", "pid-ct", "pd+")
+
+
+def register(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scenario",
+        required=True,
+        metavar="NAME[,NAME...]",
+        help="sim_plant scenario(s) to score on; with several, their costs add (all on one preset)",
+    )
+    p.add_argument("--controller", default="pb-sismc", metavar="NAME", help=f"{' | '.join(TUNABLE)} | all")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="loop rate (default 1000 thesis, 500 rotary)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of scenario per evaluation")
+    p.add_argument("--cost", choices=("iae", "itae"), default="iae", help="fitness: IAE (eq. 3.69) or ITAE")
+    p.add_argument(
+        "--weights",
+        choices=("thesis", "equal"),
+        default="thesis",
+        help="per-scenario cost weights: 1/(the thesis's mean PB-SISMC max |e|) for thesis scenarios (so each "
+        "counts relative to the figure to beat), 1 otherwise; or all equal",
+    )
+    p.add_argument("--swarm", type=int, default=20, help="particles (Table 3.1: 20)")
+    p.add_argument("--iterations", type=int, default=50, help="iterations (Table 3.1: 50)")
+    p.add_argument("--seed", type=int, default=0, help="PSO and plant seed (default 0)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--gains", default=None, metavar="FILE", help="starting gains (default: the shipped set)")
+    p.add_argument("--out", required=True, metavar="FILE", help="gains TOML to write")
+    p.add_argument("--sensors", choices=("scenario", "realistic"), default="scenario", help="plant sensor model")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+
+
+def run(args: argparse.Namespace) -> int:
+    from stewart_rt.config import load_preset
+    from stewart_rt.trajectories import make_trajectory
+    from stewart_rt.tuning import tune
+
+    try:
+        scenarios = [load_scenario(n.strip()) for n in args.scenario.split(",") if n.strip()]
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+    if not scenarios:
+        raise CliError("--scenario: give at least one name")
+    if len({s.preset for s in scenarios}) != 1:
+        raise CliError("--scenario: all scenarios must be on the same preset")
+    scenario = scenarios[0]
+    for name, v, lo in (("--swarm", args.swarm, 2), ("--iterations", args.iterations, 1)):
+        if v < lo:
+            raise CliError(f"{name}: must be ≥ {lo}, got {v}")
+    if args.jobs is not None and args.jobs < 1:
+        raise CliError(f"--jobs: must be ≥ 1, got {args.jobs}")
+    kinds = list(TUNABLE) if args.controller == "all" else [args.controller]
+    if any(k not in TUNABLE for k in kinds):
+        raise CliError(f"--controller: must be one of {', '.join(TUNABLE)} or all, got {args.controller!r}")
+    platform = load_preset(scenario.preset)
+    rate = args.rate if args.rate is not None else default_rate_hz(platform)
+    duration = args.duration if args.duration is not None else float(min(s.duration_s for s in scenarios))
+    if not (math.isfinite(rate) and rate > 0 and math.isfinite(duration) and duration > 0):
+        raise CliError("--rate and --duration: must be positive numbers")
+    out = Path(args.out)
+    if not out.parent.exists():
+        raise CliError(f"--out: folder {str(out.parent)!r} does not exist")
+    try:
+        start = load_gains(args.gains, platform, rate)
+    except GainsError as exc:
+        raise CliError(str(exc)) from None
+
+    sensors = None
+    if args.sensors == "realistic":
+        from sim_plant import realistic_sensors
+
+        sensors = realistic_sensors(platform)
+
+    def plant_factory(sc):
+        return lambda: sc.make_plant(platform, seed=args.seed, sensors=sensors)
+
+    trajectories = {}
+    cases = []
+    for sc in scenarios:
+        traj = trajectories.setdefault(sc.trajectory, make_trajectory(sc.trajectory, platform))
+        weight = 1.0
+        if args.weights == "thesis" and sc.name in THESIS_MAX_ERROR_M:
+            weight = 1.0 / float(np.mean(THESIS_MAX_ERROR_M[sc.name]["pb-sismc"]))
+        cases.append((plant_factory(sc), traj, weight))
+    scenario_label = ",".join(s.name for s in scenarios)
+
+    gains = Gains(out.stem, platform.name, rate, dict(start.controllers), 0.0)
+    summary = []
+    for kind in kinds:
+        base = start.controllers.get(kind)
+        if base is None:
+            from stewart_rt.gains import ControllerGains
+
+            base = ControllerGains()
+        result = tune(
+            platform,
+            cases,
+            kind,
+            base,
+            rate_hz=rate,
+            duration_s=duration,
+            cost=args.cost,
+            swarm=args.swarm,
+            iterations=args.iterations,
+            seed=args.seed,
+            jobs=args.jobs,
+            progress=not args.no_progress,
+        )
+        gains = gains.with_controller(kind, result.gains)
+        summary.append(
+            {
+                "controller": kind,
+                "start_cost": result.start_cost,
+                "best_cost": result.cost,
+                "history": result.history,
+                "evaluations": result.evaluations,
+                "wall_s": result.wall_s,
+                "gains": {k: float(getattr(result.gains, k).mean()) for k in GAIN_VECTORS}
+                | {"velocity_filter_hz": result.gains.velocity_filter_hz},
+            }
+        )
+        if not args.json:
+            print(
+                f"{kind}: {args.cost.upper()} {result.start_cost:.4g} → {result.cost:.4g} "
+                f"({result.evaluations} runs, {result.wall_s:.1f} s)",
+                file=sys.stderr,
+            )
+    gains = Gains(out.stem, platform.name, rate, gains.controllers, 0.0)
+    header = [
+        f"Tuned by PSO (eq. 3.67–3.69) on {scenario_label}, {rate:g} Hz, {duration:g} s, cost {args.cost.upper()},"
+        f" weights {args.weights}, swarm {args.swarm}, {args.iterations} iterations, seed {args.seed},"
+        f" sensors {args.sensors}.",
+        "Made by: stewart-rt tune " + " ".join(shlex.quote(a) for a in _argv_after("tune")),
+        f"On {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}; start gains: {start.name}.",
+    ]
+    header += [f"{s['controller']}: {args.cost.upper()} {s['start_cost']:.4g} -> {s['best_cost']:.4g}" for s in summary]
+    write_gains_file(out, gains, header)
+    if args.json:
+        print_json({"out": str(out), "scenario": scenario_label, "rate_hz": rate, "results": summary})
+    else:
+        print(f"wrote {out}")
+    return 0
+
+
+def _argv_after(command: str) -> list[str]:
+    argv = sys.argv[1:]
+    return argv[argv.index(command) + 1 :] if command in argv else argv

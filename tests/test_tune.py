@@ -1,0 +1,50 @@
+"""PSO (eq. 3.67–3.69) and `stewart-rt tune`: it lowers its cost and writes a loadable gains TOML."""
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from stewart_rt.cli import main
+from stewart_rt.config import load_preset
+from stewart_rt.gains import load_gains
+from stewart_rt.tuning import pso
+
+
+def test_pso_finds_the_minimum_of_a_bowl():
+    centre = np.array([0.3, -1.2, 2.0])
+
+    def batch(X, limits):
+        return np.sum((X - centre) ** 2, axis=1)
+
+    bounds = np.array([[-5.0, 5.0]] * 3)
+    best, _cost, history = pso(batch, bounds, swarm=20, iterations=50, seed=1)
+    np.testing.assert_allclose(best, centre, atol=1e-3)
+    assert all(b <= a for a, b in itertools.pairwise(history))  # the best never gets worse
+    again = pso(batch, bounds, swarm=20, iterations=50, seed=1)
+    np.testing.assert_array_equal(again[0], best)  # seedable
+
+
+def test_tiny_tune_lowers_its_cost_and_writes_a_loadable_toml(capsys, tmp_path):
+    weak = tmp_path / "weak.toml"
+    weak.write_text(
+        'name = "weak"\npreset = "thesis"\nrate_hz = 1000.0\n[pid-ct]\nkp = 400.0\nkd = 40.0\nki = 2000.0\n'
+    )
+    out = tmp_path / "tuned.toml"
+    args = ["tune", "--scenario", "thesis-nominal", "--controller", "pid-ct", "--duration", "0.3"]
+    args += ["--swarm", "4", "--iterations", "3", "--jobs", "1", "--gains", str(weak), "--out", str(out), "--json"]
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)["results"][0]
+    assert summary["best_cost"] < summary["start_cost"]
+    gains = load_gains(str(out), load_preset("thesis"), 1000.0)
+    tuned = gains.for_controller("pid-ct")
+    assert tuned.kp[0] == pytest.approx(summary["gains"]["kp"], rel=1e-12)
+    assert "Made by: stewart-rt tune --scenario thesis-nominal" in out.read_text()
+
+
+def test_tune_rejects_bad_input(capsys, tmp_path):
+    assert main(["tune", "--scenario", "thesis-nominal", "--controller", "open-loop", "--out", "x.toml"]) == 2
+    assert "--controller" in capsys.readouterr().err
+    assert main(["tune", "--scenario", "thesis-nominal", "--out", str(tmp_path / "no" / "x.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
