@@ -1,0 +1,211 @@
+"""End to end: the real daemon on the simulated plant, driven and watched over Zenoh.
+
+- ``stewart-rt run`` as a process, moved by ``stewart-rt publish pose``; telemetry shows it arrive;
+  each rejection comes back on status while motion goes on; e-stop and release from the CLI.
+- A tracker-pose feedback loop: a board without position feedback (the sim plant with its
+  actuator sensor left out), closed through poses a tracker publishes on ``state/pose_measured``;
+  the loop opens again when the tracker goes quiet (freshness check).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from test_bus_ports import free_port, wait_until
+
+from stewart_rt.bus import Keys
+from stewart_rt.messages import Event, PoseMeasured, Status, Telemetry, decode, encode
+from stewart_rt.zenoh_config import open_client_session
+
+CLI = [sys.executable, "-m", "stewart_rt.cli"]
+NAME = "e2e"
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60)
+
+
+class Watcher:
+    """Keeps the newest telemetry, every status and every event of one platform."""
+
+    def __init__(self, session: zenoh.Session, name: str):
+        keys = Keys(name)
+        self.telemetry: Telemetry | None = None
+        self.ticks = 0
+        self.statuses: list[Status] = []
+        self.events: list[Event] = []
+        self._subs = [
+            session.declare_subscriber(keys.telemetry, self._on_telemetry),
+            session.declare_subscriber(keys.status, lambda s: self.statuses.append(decode(Status, bytes(s.payload)))),
+            session.declare_subscriber(keys.events, lambda s: self.events.append(decode(Event, bytes(s.payload)))),
+        ]
+
+    def _on_telemetry(self, sample: zenoh.Sample) -> None:
+        self.telemetry = decode(Telemetry, bytes(sample.payload))
+        self.ticks += 1
+
+
+@pytest.fixture(scope="module")
+def daemon_process():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [*CLI, "run", "--no-realtime", "--name", NAME, "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    session = open_client_session(connect=[endpoint])
+    watcher = Watcher(session, NAME)
+    try:
+        if not wait_until(lambda: watcher.telemetry is not None or proc.poll() is not None, timeout_s=60):
+            pytest.fail("the daemon sent no telemetry within 60 s")
+        if proc.poll() is not None:
+            pytest.fail(f"the daemon exited: {proc.stderr.read()}")
+        yield proc, endpoint, watcher
+    finally:
+        session.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_publish_pose_moves_the_simulated_platform_and_telemetry_shows_it(daemon_process):
+    _, endpoint, watcher = daemon_process
+    r = cli("publish", "pose", "0.01", "0", "0", "0", "0", "0", "--name", NAME, "--connect", endpoint, "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    seq = json.loads(r.stdout)["message"]["seq"]
+    assert wait_until(lambda: watcher.telemetry.setpoint_seq == seq, timeout_s=10)
+    assert watcher.telemetry.setpoint_pose == [0.01, 0, 0, 0, 0, 0]
+    # the shaped reference arrives at the target, and the measured platform follows it there
+    assert wait_until(lambda: abs(watcher.telemetry.desired_pose[0] - 0.01) < 1e-6, timeout_s=10)
+    assert wait_until(lambda: abs(watcher.telemetry.measured_pose[0] - 0.01) < 2e-3, timeout_s=10)
+
+
+@pytest.mark.parametrize(
+    ("reason", "pose"),
+    [("out_of_envelope", ["0.5", "0", "0", "0", "0", "0"]), ("unreachable", ["0", "0", "0.025", "0.35", "0", "0"])],
+)
+def test_rejections_come_back_on_status_while_motion_continues(daemon_process, reason, pose):
+    _, endpoint, watcher = daemon_process
+    ok = cli("publish", "pose", "0", "0.005", "0", "0", "0", "0", "--name", NAME, "--connect", endpoint)
+    assert ok.returncode == 0, ok.stderr
+    assert wait_until(lambda: watcher.telemetry.setpoint_pose[1] == 0.005, timeout_s=10)
+    seq_before, ticks_before = watcher.telemetry.setpoint_seq, watcher.ticks
+    r = cli("publish", "pose", *pose, "--name", NAME, "--connect", endpoint)
+    assert r.returncode == 0, r.stderr
+    assert wait_until(lambda: any(e.kind == "rejection" and e.reason == reason for e in watcher.events), timeout_s=10)
+    assert wait_until(lambda: (watcher.statuses[-1].last_rejection or "").startswith(reason), timeout_s=10)
+    assert wait_until(lambda: watcher.ticks > ticks_before + 50, timeout_s=10)  # the loop went on
+    assert watcher.telemetry.setpoint_seq == seq_before  # holding the last valid target
+    assert watcher.telemetry.state != "fault"
+
+
+def test_estop_and_release_from_the_cli(daemon_process):
+    _, endpoint, watcher = daemon_process
+    assert cli("publish", "estop", "--name", NAME, "--connect", endpoint).returncode == 0
+    assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].estop, timeout_s=10)
+    assert wait_until(lambda: watcher.telemetry.state == "estop", timeout_s=10)
+    refused = cli("publish", "pose", "0.004", "0", "0", "0", "0", "0", "--name", NAME, "--connect", endpoint)
+    assert refused.returncode == 0
+    assert wait_until(lambda: (watcher.statuses[-1].last_rejection or "").startswith("estop"), timeout_s=10)
+    assert cli("publish", "release", "--name", NAME, "--connect", endpoint).returncode == 0
+    assert wait_until(lambda: not watcher.statuses[-1].estop, timeout_s=10)
+    assert wait_until(lambda: watcher.telemetry.state != "estop", timeout_s=10)
+
+
+def test_status_cli_answers_from_the_daemon(daemon_process):
+    _, endpoint, _ = daemon_process
+    r = cli("status", "--name", NAME, "--json", "--connect", endpoint)
+    assert r.returncode == 0, r.stderr
+    st = decode(Status, r.stdout.encode())
+    assert (st.name, st.backend) == (NAME, "sim")
+
+
+# ---------------------------------------------------------------------------- tracker feedback
+
+
+def blind_sim_driver(config):
+    """The sim backend as a board without position feedback: the plant runs, its sensor is left out."""
+    from drivers.base import Capabilities, Feedback
+    from drivers.sim import SimDriver
+
+    class BlindSimDriver(SimDriver):
+        @property
+        def capabilities(self) -> Capabilities:
+            caps = super().capabilities
+            return Capabilities(
+                measures_positions=False,
+                measures_pose=False,
+                accepts_effort=caps.accepts_effort,
+                accepts_pulses=caps.accepts_pulses,
+            )
+
+        def _read(self) -> Feedback:
+            fb = super()._read()
+            return Feedback(fb.stamp_ns, None, None)
+
+    return BlindSimDriver(config.backend, config.platform, config.loop.rate_hz)
+
+
+def test_a_tracker_closes_the_loop_and_its_silence_opens_it(tmp_path):
+    from stewart_rt.config import load_config, with_overrides
+    from stewart_rt.daemon import Daemon
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = with_overrides(
+        load_config(None), loop={"rate_hz": 200.0, "realtime": False}, bus={"name": "tracked", "listen": endpoint}
+    )
+    driver = blind_sim_driver(cfg)
+    daemon = Daemon(cfg, driver=driver)
+    daemon.start_threads(bus=True)
+    runner = threading.Thread(target=daemon.run, kwargs={"duration_s": 60.0}, daemon=True)
+    runner.start()
+    session = open_client_session(connect=[endpoint])
+    tracking = threading.Event()
+    try:
+        watcher = Watcher(session, "tracked")
+        assert wait_until(lambda: watcher.telemetry is not None, timeout_s=30)
+        assert watcher.telemetry.q_measured is None  # no feedback: open loop
+        pub = session.declare_publisher(Keys("tracked").pose_measured, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_until(lambda: pub.matching_status.matching)
+
+        def track() -> None:  # a motion tracker watching the simulated platform at 200 Hz
+            while tracking.is_set():
+                pose = driver.plant.state().pose
+                pub.put(encode(PoseMeasured(stamp_ns=time.time_ns(), pose=[float(v) for v in pose], source="tracker")))
+                time.sleep(0.005)
+
+        tracking.set()
+        tracker = threading.Thread(target=track, daemon=True)
+        tracker.start()
+        assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].closed_loop, timeout_s=10)
+        assert any(e.kind == "mode" and "closed loop armed" in e.message for e in watcher.events)
+        assert wait_until(lambda: watcher.telemetry.q_measured is not None, timeout_s=5)
+
+        r = cli("publish", "pose", "0", "0", "0.008", "0", "0", "0", "--name", "tracked", "--connect", endpoint)
+        assert r.returncode == 0, r.stderr
+        assert wait_until(lambda: abs(driver.plant.state().pose[2] - 0.008) < 2e-3, timeout_s=10)
+
+        tracking.clear()  # the tracker goes quiet: its poses turn stale and the loop opens
+        tracker.join()
+        assert wait_until(lambda: not watcher.statuses[-1].closed_loop, timeout_s=10)
+        assert wait_until(lambda: watcher.telemetry.q_measured is None, timeout_s=5)
+        assert np.isfinite(driver.plant.state().pose).all()
+    finally:
+        tracking.clear()
+        session.close()
+        daemon.request_stop()
+        runner.join(timeout=30)
+        daemon.stop_threads()
