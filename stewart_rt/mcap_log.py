@@ -1239,6 +1239,23 @@ def write_simulation(path: str | os.PathLike, result: Any, metadata: dict[str, s
     return write_run(path, ints, floats, events, meta, platform=result.platform)
 
 
+def write_simulation_logs(results: Sequence[Any], path: str | os.PathLike) -> list[Path]:
+    """``simulate --log FILE.mcap``: one log per run (``FILE_<controller>.mcap`` when several).
+    Raises ValueError with a one-line reason for a bad name or an unwritable place."""
+    base = Path(path)
+    if base.suffix != ".mcap":
+        raise ValueError(f"--log: expected a file name ending in .mcap, got {str(base)!r}")
+    out = []
+    for r in results:
+        target = base if len(results) == 1 else base.with_name(f"{base.stem}_{r.controller}{base.suffix}")
+        try:
+            write_simulation(target, r)
+        except OSError as exc:
+            raise ValueError(f"--log: cannot write {str(target)!r} ({exc.strerror})") from None
+        out.append(target)
+    return out
+
+
 def demo_rows(
     platform: Platform,
     n: int,

@@ -1,5 +1,7 @@
 """A simulated run written as an MCAP log: the daemon's format, so one replay tool reads both."""
 
+import json
+
 import jsonschema
 import numpy as np
 import pytest
@@ -38,3 +40,16 @@ def test_simulation_log_has_every_tick_and_validates(tmp_path, scenario_name):
     np.testing.assert_array_equal(effort, result.record.effort)
     has_pulses = result.record.pulses is not None
     assert (summary["chattering"]["pulse_tv_us_per_s"] is not None) == has_pulses
+
+
+def test_simulate_cli_writes_a_log_that_replay_reads(tmp_path, capsys):
+    from stewart_rt.cli import main
+
+    log = tmp_path / "sim.mcap"
+    assert main(["simulate", "--scenario", "probe-nominal", "--duration", "0.3", "--log", str(log), "--json"]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(log), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["backend"] == "simulation" and summary["ticks"] == summary["messages_per_channel"]["/timing"] > 0
+    assert main(["simulate", "--scenario", "probe-nominal", "--duration", "0.1", "--log", str(tmp_path / "a.txt")]) == 2
+    assert "--log: expected a file name ending in .mcap" in capsys.readouterr().err

@@ -48,6 +48,9 @@ def register(p: argparse.ArgumentParser) -> None:
         help="the scenario's sensors, or sim_plant.realistic_sensors (encoder / potentiometer noise, latency)",
     )
     p.add_argument("--json", action="store_true", help="print the SPEC §7 JSON (a list for --controller all)")
+    p.add_argument(
+        "--log", metavar="FILE.mcap", help="write the run as an MCAP log (the daemon's format, docs/logs.md)"
+    )
 
 
 def _fmt(x) -> str:
@@ -102,6 +105,13 @@ def run(args: argparse.Namespace) -> int:
         paths = [p for r in results for p in write_plots(r, out)]
     else:
         paths = []
+    if args.log:
+        from stewart_rt.mcap_log import write_simulation_logs
+
+        try:
+            paths += write_simulation_logs(results, args.log)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     docs = [r.metrics_json() for r in results]
     if args.json:
         print_json(docs[0] if len(docs) == 1 else docs)
