@@ -16,7 +16,7 @@ from numba import njit
 
 from stewart_rt.dynamics import invert6
 from stewart_rt.geometry import Platform
-from stewart_rt.reference import reference_kernel
+from stewart_rt.reference import ReferenceGenerator, reference_kernel
 
 
 @njit(cache=True, nogil=True)
@@ -50,15 +50,7 @@ class PoseEstimator:
 
     def __init__(self, platform: Platform, iterations: int = 2, start_pose: np.ndarray | None = None):
         self.iterations = iterations
-        self._args = (
-            np.ascontiguousarray(platform.base_anchors, dtype=np.float64),
-            np.ascontiguousarray(platform.platform_anchors, dtype=np.float64),
-            np.ascontiguousarray(platform.servo_beta_rad, dtype=np.float64),
-            float(platform.arm_length_m),
-            float(platform.rod_length_m),
-            float(platform.home_height_m),
-            bool(platform.is_rotary),
-        )
+        self._args = ReferenceGenerator(platform)._args  # the same per-platform constants
         self.pose = np.zeros(6) if start_pose is None else np.array(start_pose, dtype=float)
         self.residual = np.inf
         self.valid = False

@@ -101,6 +101,18 @@ def tick_kinematics_kernel(
     return n_unreach
 
 
+def _mapper_args(mapper: PulseMapper) -> tuple:
+    """A PulseMapper's calibration as the contiguous arrays the kernels take."""
+    return (
+        np.ascontiguousarray(mapper.home_angles_rad, dtype=np.float64),
+        np.ascontiguousarray(mapper.pw0_us, dtype=np.float64),
+        np.ascontiguousarray(mapper.direction * mapper.rate_us_per_rad, dtype=np.float64),
+        np.ascontiguousarray(mapper.pulse_min_us, dtype=np.float64),
+        np.ascontiguousarray(mapper.pulse_max_us, dtype=np.float64),
+        float(mapper.resolution_us),
+    )
+
+
 @dataclass
 class TickResult:
     """Preallocated outputs of one tick's kinematics (overwritten on every call)."""
@@ -126,12 +138,7 @@ class TickKinematics:
             float(platform.arm_length_m if platform.is_rotary else 0.0),
             float(platform.rod_length_m),
             float(platform.home_height_m),
-            np.ascontiguousarray(mapper.home_angles_rad, dtype=np.float64),
-            np.ascontiguousarray(mapper.pw0_us, dtype=np.float64),
-            np.ascontiguousarray(mapper.direction * mapper.rate_us_per_rad, dtype=np.float64),
-            np.ascontiguousarray(mapper.pulse_min_us, dtype=np.float64),
-            np.ascontiguousarray(mapper.pulse_max_us, dtype=np.float64),
-            float(mapper.resolution_us),
+            *_mapper_args(mapper),
         )
         self.result = TickResult(
             leg_lengths_m=np.zeros(6),
@@ -179,14 +186,7 @@ class CompiledPulses:
     """:meth:`PulseMapper.to_pulses` as a compiled, allocation-free call for the loop."""
 
     def __init__(self, mapper: PulseMapper):
-        self._args = (
-            np.ascontiguousarray(mapper.home_angles_rad, dtype=np.float64),
-            np.ascontiguousarray(mapper.pw0_us, dtype=np.float64),
-            np.ascontiguousarray(mapper.direction * mapper.rate_us_per_rad, dtype=np.float64),
-            np.ascontiguousarray(mapper.pulse_min_us, dtype=np.float64),
-            np.ascontiguousarray(mapper.pulse_max_us, dtype=np.float64),
-            float(mapper.resolution_us),
-        )
+        self._args = _mapper_args(mapper)
         self.pulse_widths_us = np.zeros(6)
         self.clamped = np.zeros(6, dtype=np.bool_)
 

@@ -187,12 +187,8 @@ def leg_jacobian_dot(platform: Platform, pose: np.ndarray, twist: np.ndarray) ->
     return np.hstack([u_dot, np.cross(rp_dot, u) + np.cross(rp, u_dot)])
 
 
-def servo_jacobian(platform: Platform, pose: np.ndarray, angles_rad: np.ndarray | None = None) -> np.ndarray:
-    """Servo-rate Jacobian: maps [v, ω] to α̇ by differentiating eq. 2.43.
-
-    Implicitly: ‖P_i − A_i(α_i)‖ = S, so α̇_i = n_iᵀ Ṗ_i / (n_i · t_i) with n = P − A, t = dA/dα
-    and Ṗ = v + ω × R p_i.
-    """
+def _servo_constraint(platform: Platform, pose: np.ndarray, angles_rad: np.ndarray | None):
+    """Angles, R p_i, rod vectors n = P − A, arm tangents t = dA/dα and n·t (for the servo Jacobian)."""
     R = rotation_matrix(*pose[3:6])
     rp = platform.platform_anchors @ R.T
     P = absolute_position(platform, pose) + rp
@@ -200,7 +196,16 @@ def servo_jacobian(platform: Platform, pose: np.ndarray, angles_rad: np.ndarray 
         angles_rad = servo_angles_from_points(platform, P).angles_rad
     n = P - arm_tips(platform, angles_rad)
     t = arm_tangents(platform, angles_rad)
-    d = np.einsum("ij,ij->i", n, t)
+    return angles_rad, rp, n, t, np.einsum("ij,ij->i", n, t)
+
+
+def servo_jacobian(platform: Platform, pose: np.ndarray, angles_rad: np.ndarray | None = None) -> np.ndarray:
+    """Servo-rate Jacobian: maps [v, ω] to α̇ by differentiating eq. 2.43.
+
+    Implicitly: ‖P_i − A_i(α_i)‖ = S, so α̇_i = n_iᵀ Ṗ_i / (n_i · t_i) with n = P − A, t = dA/dα
+    and Ṗ = v + ω × R p_i.
+    """
+    _, rp, n, _, d = _servo_constraint(platform, pose, angles_rad)
     return np.hstack([n, np.cross(rp, n)]) / d[:, None]
 
 
@@ -208,14 +213,7 @@ def servo_jacobian_dot(
     platform: Platform, pose: np.ndarray, twist: np.ndarray, angles_rad: np.ndarray | None = None
 ) -> np.ndarray:
     """J̇ of :func:`servo_jacobian` along a twist, by the quotient rule on n_iᵀ G_i / (n_i · t_i)."""
-    R = rotation_matrix(*pose[3:6])
-    rp = platform.platform_anchors @ R.T
-    P = absolute_position(platform, pose) + rp
-    if angles_rad is None:
-        angles_rad = servo_angles_from_points(platform, P).angles_rad
-    n = P - arm_tips(platform, angles_rad)
-    t = arm_tangents(platform, angles_rad)
-    d = np.einsum("ij,ij->i", n, t)
+    angles_rad, rp, n, t, d = _servo_constraint(platform, pose, angles_rad)
     rows = np.hstack([n, np.cross(rp, n)]) / d[:, None]
     v, w = twist[:3], twist[3:]
     rp_dot = np.cross(w, rp)
