@@ -13,8 +13,9 @@ fixed, pre-recorded command so no controller is involved:
 It also reports the sub-step accuracy: the same command replayed at the default sub-step vs
 at 1/32 of it, max actuator difference over the first second.
 
-The real-time ratio is simulated time over wall time, best of --repeats whole runs (default 3),
-and also the control step over the median tick cost (what an unloaded core gives).
+The real-time ratio is simulated time over wall time, best of --repeats whole runs (default 3);
+also given over the process's CPU time and as control step / median tick cost, which a busy
+shared machine does not inflate (what one unloaded core gives).
 
 Run: python bench/bench_plant.py [--duration 10] [--repeats 3] [--json]
 """
@@ -73,14 +74,18 @@ def rotary_pulses(platform, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
     return traj.sample(0.0)[0], pulses
 
 
-def replay(plant: Plant, start: np.ndarray, commands: np.ndarray, pulses: bool) -> tuple[np.ndarray, float, np.ndarray]:
-    """Per-tick wall times of apply + step + measure (µs), total wall time (s), measured positions."""
+def replay(
+    plant: Plant, start: np.ndarray, commands: np.ndarray, pulses: bool
+) -> tuple[np.ndarray, float, np.ndarray, float]:
+    """Per-tick wall times of apply + step + measure (µs), total wall time (s), measured positions,
+    and the process CPU time (s), which a busy shared machine does not inflate."""
     plant.reset(start)
     n = len(commands)
     times = np.empty(n)
     q = np.empty((n, 6))
     clock = time.perf_counter_ns
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     for k in range(n):
         t0 = clock()
         if pulses:
@@ -90,7 +95,7 @@ def replay(plant: Plant, start: np.ndarray, commands: np.ndarray, pulses: bool) 
         plant.step(DT)
         q[k] = plant.measure().actuator_positions  # what a control loop reads each tick
         times[k] = clock() - t0
-    return times / 1e3, time.perf_counter() - t_start, q
+    return times / 1e3, time.perf_counter() - t_start, q, time.process_time() - cpu_start
 
 
 def bench_preset(preset: str, duration_s: float, baseline_s: float, repeats: int) -> dict:
@@ -101,20 +106,23 @@ def bench_preset(preset: str, duration_s: float, baseline_s: float, repeats: int
     fast = scenario.make_plant(platform)
     replay(fast, start, commands[:50], is_pulses)  # load the compiled kernel (cache) before timing
     # Best of `repeats` whole runs: on a shared machine the fastest run is the one least preempted.
-    runs = [replay(fast, start, commands, is_pulses)[:2] for _ in range(repeats)]
-    walls = [w for _, w in runs]
+    runs = [replay(fast, start, commands, is_pulses) for _ in range(repeats)]
+    walls = [r[1] for r in runs]
     step_us = runs[int(np.argmin(walls))][0]
     wall = min(walls)
+    cpu = min(r[3] for r in runs)
     n_base = round(baseline_s / DT)
-    base_us, base_wall, _ = replay(scenario.make_plant(platform, engine="numpy"), start, commands[:n_base], is_pulses)
+    base_us, base_wall, _, _ = replay(
+        scenario.make_plant(platform, engine="numpy"), start, commands[:n_base], is_pulses
+    )
 
     # Sub-step study: the first second replayed at several sub-steps against 1/32 of the default.
     n_acc = min(len(commands), round(1.0 / DT))
     fine = scenario.make_plant(platform, physics_dt=fast.physics_dt / 32)
-    _, _, q_fine = replay(fine, start, commands[:n_acc], is_pulses)
+    _, _, q_fine, _ = replay(fine, start, commands[:n_acc], is_pulses)
     substep_errors = {}
     for physics_dt in (1e-3, 5e-4, 2.5e-4):
-        _, _, q_h = replay(scenario.make_plant(platform, physics_dt=physics_dt), start, commands[:n_acc], is_pulses)
+        _, _, q_h, _ = replay(scenario.make_plant(platform, physics_dt=physics_dt), start, commands[:n_acc], is_pulses)
         substep_errors[f"{physics_dt * 1e3:g} ms"] = float(np.max(np.abs(q_h - q_fine)))
     return {
         "preset": preset,
@@ -128,6 +136,8 @@ def bench_preset(preset: str, duration_s: float, baseline_s: float, repeats: int
         "realtime_ratio": duration_s / wall,
         "realtime_ratio_runs": [duration_s / w for w in walls],
         "realtime_ratio_at_median_tick": DT / (np.median(step_us) * 1e-6),
+        "cpu_s": cpu,
+        "realtime_ratio_cpu": duration_s / cpu,
         "step": summary(step_us),
         "baseline_numpy_simulated_s": n_base * DT,
         "baseline_numpy_realtime_ratio": n_base * DT / base_wall,
@@ -155,7 +165,8 @@ def main() -> None:
             f"{r['preset']} ({r['scenario']}, {r['command']}): {r['simulated_s']:.0f} s simulated in "
             f"{r['wall_s']:.3f} s wall = {r['realtime_ratio']:.0f}× real time "
             f"(runs: {', '.join(f'{x:.0f}×' for x in r['realtime_ratio_runs'])}; "
-            f"{r['realtime_ratio_at_median_tick']:.0f}× at the median tick) "
+            f"{r['realtime_ratio_at_median_tick']:.0f}× at the median tick, "
+            f"{r['realtime_ratio_cpu']:.0f}× per CPU second) "
             f"[{r['substeps_per_control_step']} sub-steps of {r['physics_dt_s'] * 1e3:.2f} ms per 1 ms step]"
         )
         print("  " + row("compiled apply+step+measure", r["step"], r["baseline_numpy_step"]))

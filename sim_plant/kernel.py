@@ -359,8 +359,9 @@ def _evaluate(
             f = tau + dist_i - Ia * bias[i]
             for k in range(6):
                 rhs[k] += rows[i, k] * f
-                for j in range(6):
-                    Mm[k, j] += Ia * rows[i, k] * rows[i, j]
+                ik = Ia * rows[i, k]
+                for j in range(k + 1):  # the Cholesky solve reads the lower triangle only
+                    Mm[k, j] += ik * rows[i, j]
 
     if not _solve_spd6(Mm, rhs, xi_dot, Lc, z):
         info[0] = -1
