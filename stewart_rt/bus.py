@@ -32,7 +32,16 @@ import zenoh
 
 from stewart_rt.config import BusConfig
 from stewart_rt.handoff import EventRing, TelemetryRing
-from stewart_rt.messages import ROW_INT_INDEX, Status, encode, telemetry_from_row
+from stewart_rt.messages import (
+    ROW_FLOAT_FIELDS,
+    ROW_INT_INDEX,
+    ROW_SLICES,
+    STATES,
+    LoopTiming,
+    Status,
+    Telemetry,
+    encode,
+)
 from stewart_rt.zenoh_config import ZenohConfigError, open_daemon_session
 
 log = logging.getLogger(__name__)
@@ -143,7 +152,7 @@ class BusCounters:
     status_published: int = 0
     events_published: int = 0
     queries_answered: int = 0
-    publish_ns: int = 0  # wall time spent turning rows into messages and putting them
+    publish_cpu_ns: int = 0  # bus-thread CPU time spent turning rows into messages and putting them
 
 
 class ZenohBus:
@@ -292,22 +301,21 @@ class ZenohBus:
         n = len(batch)
         if not n:
             return None
-        t0 = time.perf_counter_ns()
+        t0 = time.thread_time_ns()
         put = self._telemetry_pub.put
         stamp_col = ROW_INT_INDEX["stamp_ns"]
         period = self._period_ns
-        for i in range(n):
-            ints = batch.ints[i]
+        for ints, floats in zip(batch.ints.tolist(), batch.floats.tolist(), strict=True):
             if period:
-                stamp = int(ints[stamp_col])
+                stamp = ints[stamp_col]
                 if stamp < self._next_due_ns:
                     c.telemetry_decimated += 1
                     continue
                 # keep to a grid so jitter does not slow the rate; resync after a gap
                 self._next_due_ns = self._next_due_ns + period if stamp - self._next_due_ns < period else stamp + period
-            put(encode(telemetry_from_row(ints, batch.floats[i])))
+            put(encode(telemetry_from_lists(ints, floats)))
             c.telemetry_published += 1
-        c.publish_ns += time.perf_counter_ns() - t0
+        c.publish_cpu_ns += time.thread_time_ns() - t0
         return int(batch.ints[n - 1][ROW_INT_INDEX["state_code"]])
 
     def _drain_events(self) -> bool:
@@ -329,6 +337,53 @@ class ZenohBus:
         with self._status_lock:
             self._status_pub.put(encode(self._status()))
             self.counters.status_published += 1
+
+
+_SPANS = {name: (ROW_SLICES[name].start, ROW_SLICES[name].stop) for name, _ in ROW_FLOAT_FIELDS}
+
+
+def telemetry_from_lists(ints: list[int], f: list[float]) -> Telemetry:
+    """:func:`stewart_rt.messages.telemetry_from_row` on a row already turned into Python lists.
+
+    Same message (a test pins the equality), built with one ``tolist()`` per batch instead of
+    one per field: about 6 µs a row instead of 10 on this machine, which matters at 1 kHz.
+    """
+
+    def vec(name: str) -> list[float]:
+        a, b = _SPANS[name]
+        return f[a:b]
+
+    def maybe(name: str) -> list[float] | None:
+        a, b = _SPANS[name]
+        x = f[a:b]
+        return None if any(v != v for v in x) else x  # NaN columns: not measured
+
+    return Telemetry(
+        tick=ints[0],
+        stamp_ns=ints[1],
+        setpoint_seq=ints[2],
+        state=STATES[ints[3]],
+        setpoint_pose=vec("setpoint_pose"),
+        desired_pose=vec("desired_pose"),
+        measured_pose=maybe("measured_pose"),
+        q_desired=vec("q_desired"),
+        qd_desired=vec("qd_desired"),
+        q_measured=maybe("q_measured"),
+        error=vec("error"),
+        error_rate=vec("error_rate"),
+        error_integral=vec("error_integral"),
+        sliding_surface=vec("sliding_surface"),
+        twisting_state=vec("twisting_state"),
+        effort=vec("effort"),
+        pulse_widths_us=maybe("pulse_widths_us"),
+        clamped=[v != 0.0 for v in vec("clamped")],
+        timing=LoopTiming(
+            period_us=f[_SPANS["period_us"][0]],
+            lateness_us=f[_SPANS["lateness_us"][0]],
+            compute_us=f[_SPANS["compute_us"][0]],
+            missed_deadlines=ints[4],
+        ),
+    )
 
 
 def _json(obj: Any) -> bytes:
