@@ -16,6 +16,7 @@ plant, whose servos go limp only all together.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import queue
 import re
@@ -294,13 +295,21 @@ class BoardEmulator:
         deadline = time.monotonic() + timeout_s
         seen, quiet_since = -1, time.monotonic()
         while time.monotonic() < deadline:
-            done = self.stats["bytes_in"] == self._bytes_read
+            done = self.stats["bytes_in"] == self._bytes_read and self._unread_bytes() == 0
             if self._bytes_read != seen or not done:
                 seen, quiet_since = self._bytes_read, time.monotonic()
             elif time.monotonic() - quiet_since >= quiet_s:
                 return True
             time.sleep(0.002)
         return False
+
+    def _unread_bytes(self) -> int:
+        """Bytes the driver wrote that are still in the pty, not yet read by the reader thread."""
+        try:
+            buf = fcntl.ioctl(self._master, termios.FIONREAD, b"\0\0\0\0")
+        except OSError:
+            return 0
+        return int.from_bytes(buf, sys.byteorder)
 
     def plant_state(self):
         with self._lock:

@@ -262,7 +262,8 @@ class MaestroDriver(Driver):
         )
 
     def _on_configure(self) -> None:
-        timeout = max(0.05, 4 * self.tick_wire_time_s(False))
+        # backend.write_timeout_s bounds every wait on the board, replies included
+        timeout = max(self.backend.write_timeout_s, 4 * self.tick_wire_time_s(False))
         self.link = SerialLink(
             self.backend.port, self.backend.baud, read_timeout_s=timeout, write_timeout_s=self.backend.write_timeout_s
         )

@@ -8,6 +8,7 @@ forever (SPEC §8).
 from __future__ import annotations
 
 import contextlib
+import os
 
 import serial
 
@@ -43,14 +44,30 @@ class SerialLink:
             raise DriverFault(f"{self.port}: {exc}") from exc
 
     def send(self, frame: bytes) -> None:
+        """Queue a frame for the wire; a full output buffer waits at most the write timeout.
+
+        The fast path is one non-blocking ``os.write`` (pyserial keeps the fd non-blocking): pyserial's
+        own write then selects for writability, which costs ~75 µs a call on a pty for nothing,
+        since the bytes are already queued in the kernel either way. Only a partial write falls
+        back to pyserial's timed write.
+        """
         try:
-            n = self.serial.write(frame)
+            sent = os.write(self.serial.fd, frame)
+        except BlockingIOError:
+            sent = 0
+        except OSError as exc:
+            raise DriverFault(f"{self.port}: write failed: {exc}") from exc
+        if sent == len(frame):
+            return
+        rest = frame[sent:]
+        try:
+            n = self.serial.write(rest)
         except serial.SerialTimeoutException as exc:
             raise DriverFault(f"{self.port}: write timed out (the board is not reading)") from exc
         except (serial.SerialException, OSError) as exc:
             raise DriverFault(f"{self.port}: write failed: {exc}") from exc
-        if n != len(frame):
-            raise DriverFault(f"{self.port}: wrote {n} of {len(frame)} bytes")
+        if n != len(rest):
+            raise DriverFault(f"{self.port}: wrote {sent + n} of {len(frame)} bytes")
 
     def receive(self, n: int) -> bytes:
         try:

@@ -79,7 +79,10 @@ class Ssc32Driver(Driver):
 
     def _on_configure(self) -> None:
         self.link = SerialLink(
-            self.backend.port, self.backend.baud, read_timeout_s=0.1, write_timeout_s=self.backend.write_timeout_s
+            self.backend.port,
+            self.backend.baud,
+            read_timeout_s=max(0.1, self.backend.write_timeout_s),
+            write_timeout_s=self.backend.write_timeout_s,
         )
         try:
             self.link.send(b"VER\r")

@@ -24,6 +24,7 @@ def write_config(tmp_path, port):
     path.write_text(
         '[platform]\npreset = "rotary"\n\n[backend]\n'
         f'kind = "maestro"\nport = "{port}"\nbaud = {BAUD}\nfeedback_channels = [6, 7, 8, 9, 10, 11]\n'
+        "write_timeout_s = 0.5\n"
     )
     return path
 

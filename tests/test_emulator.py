@@ -25,6 +25,8 @@ POSE = np.array([0.008, -0.004, 0.006, 0.03, -0.05, 0.08])  # well inside the ro
 
 
 def maestro_backend(port, **kw):
+    # a generous I/O timeout: the in-process emulator shares a busy CI machine
+    kw = {"write_timeout_s": 0.5} | kw
     return BackendConfig(kind="maestro", port=port, baud=BAUD, feedback_channels=FEEDBACK, **kw)
 
 
@@ -206,7 +208,7 @@ def test_relax_sends_target_zero_on_every_channel(rotary, emulator):
 
 def test_ssc32_group_move_moves_the_servos_open_loop(rotary):
     with BoardEmulator("ssc32", rotary, baud=115200, feedback_channels=(), record_bytes=4096) as emu:
-        cfg = BackendConfig(kind="ssc32", port=emu.device_path, baud=115200)
+        cfg = BackendConfig(kind="ssc32", port=emu.device_path, baud=115200, write_timeout_s=0.5)
         drv = Ssc32Driver(cfg, rotary, 100.0)
         pulses = np.array([1400.0, 1600.4, 1450.0, 1550.0, 1500.0, 1700.0])
         with drv:

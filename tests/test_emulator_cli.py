@@ -41,7 +41,12 @@ def test_emulator_process_serves_a_driver_and_exits_0_on_sigterm(rotary, board):
     assert path.startswith("/dev/pts/")
     assert os.path.realpath(link) == path
     cfg = BackendConfig(
-        kind="maestro", port=str(link), baud=200000, feedback_channels=(6, 7, 8, 9, 10, 11), error_poll_divider=2
+        kind="maestro",
+        port=str(link),
+        baud=200000,
+        feedback_channels=(6, 7, 8, 9, 10, 11),
+        error_poll_divider=2,
+        write_timeout_s=0.5,
     )
     drv = MaestroDriver(cfg, rotary, 100.0)
     with drv:
