@@ -6,7 +6,10 @@ import os
 import subprocess
 import sys
 
+import jsonschema
 import rerun as rr
+
+from stewart_rt.mcap_log import TF_TOPIC, read_log
 
 
 def test_a_daemon_run_is_logged_and_replayed(tmp_path):
@@ -36,6 +39,13 @@ def test_a_daemon_run_is_logged_and_replayed(tmp_path):
     assert summary["controller"] == daemon["controller"] and summary["backend"] == "sim"
     assert summary["missed_deadlines"] == daemon["missed_deadlines"]
     assert all(n == daemon["ticks"] for t, n in summary["messages_per_channel"].items() if t in ("/error", "/effort"))
+
+    log = read_log(mcap)  # every message of a real run validates against its channel's schema
+    for topic, msgs in log.messages.items():
+        validator = jsonschema.Draft202012Validator(log.schemas[topic][1])
+        for msg in msgs:
+            validator.validate(msg.data)
+    assert {t.data["child_frame_id"] for t in log.topic(TF_TOPIC)} >= {"platform", "platform_desired", "leg1"}
 
     rows = collections.Counter()
     for chunk in rr.chunk.RrdReader(rrd).stream().to_chunks():
