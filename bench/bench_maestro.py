@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import select
-import shutil
 import subprocess
 import sys
 import time
@@ -53,8 +52,8 @@ def request_fifo(priority: int) -> bool:
 def start_emulator(baud: int, feedback: tuple[int, ...], fifo: bool) -> tuple[subprocess.Popen, str]:
     fb = ",".join(map(str, feedback)) or "none"
     cmd = [sys.executable, "-m", "stewart_rt.cli", "emulate-board", "--baud", str(baud), "--feedback-channels", fb]
-    if fifo and shutil.which("chrt"):
-        cmd = ["chrt", "-f", "70", *cmd]  # the board's threads wake promptly, like firmware would
+    if fifo:
+        cmd.append("--realtime")  # the board's threads wake promptly, like firmware would
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     ready, _, _ = select.select([proc.stdout], [], [], 60)
     if not ready:

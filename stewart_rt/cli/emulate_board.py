@@ -8,6 +8,7 @@ reports, to exercise a daemon's board-error handling by hand.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -42,6 +43,16 @@ def register(p: argparse.ArgumentParser) -> None:
     p.add_argument("--micro", action="store_true", help="emulate a Micro Maestro 6: no Set Multiple Targets (0x9F)")
     p.add_argument("--link", default=None, metavar="PATH", help="keep a symlink at PATH to the pty (like udev)")
     p.add_argument("--seed", type=int, default=0, help="plant sensor-noise seed")
+    p.add_argument(
+        "--realtime",
+        type=int,
+        nargs="?",
+        const=70,
+        default=None,
+        metavar="PRIO",
+        help="run the board's threads SCHED_FIFO (default priority 70) when permitted, so a real-time "
+        "daemon on the same machine does not starve them",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,6 +86,13 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
 
+    sched = "SCHED_OTHER"
+    if args.realtime is not None:
+        try:  # before the threads start: they inherit the policy
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime))
+            sched = f"SCHED_FIFO priority {args.realtime}"
+        except (PermissionError, OSError) as exc:
+            sched = f"SCHED_OTHER (SCHED_FIFO refused: {exc.strerror or exc})"
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
@@ -90,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"emulating a {board} at {emulator.baud} baud on {emulator.device_path}"
             + (f" (link {args.link})" if args.link else "")
-            + f"; servo channels {','.join(map(str, emulator.channels))}, pot feedback {fb}; Ctrl-C stops",
+            + f"; servo channels {','.join(map(str, emulator.channels))}, pot feedback {fb}; {sched}; Ctrl-C stops",
             file=sys.stderr,
             flush=True,
         )
