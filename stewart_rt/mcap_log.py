@@ -767,8 +767,11 @@ def worker_stdio() -> tuple[BinaryIO, BinaryIO]:
     """The worker's frame input and report output; stray prints go to stderr instead of the report."""
     report = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)
+    with contextlib.suppress(OSError, AttributeError):
+        # Never real-time, whatever the thread that started us was: the loop's process comes first.
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     with contextlib.suppress(OSError):
-        os.nice(5)  # the loop's process comes first
+        os.nice(5)
     return sys.stdin.buffer, report  # type: ignore[return-value]
 
 
