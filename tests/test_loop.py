@@ -19,18 +19,21 @@ def test_runs_the_requested_number_of_ticks_with_measured_periods():
 
 def test_overruns_are_counted_and_the_schedule_skips_ahead():
     loop = FixedRateLoop(1000.0, realtime=False, overrun_fault_count=1000)
-    starts = []
+    deadlines = []
 
     def slow(info):
-        starts.append(info.start_ns)
+        deadlines.append(info.deadline_ns)
         if info.tick == 5:
             time.sleep(0.0105)  # ~10 periods
 
     res = loop.run(slow, threading.Event(), max_ticks=20)
     assert res.missed_deadlines >= 9
-    # after the overrun the next tick does not burst: ticks stay about one period apart
-    gaps = [(b - a) / 1e6 for a, b in itertools.pairwise(starts[6:])]
-    assert min(gaps) > 0.5
+    # every tick has its own deadline (no burst of catch-up ticks), on the 1 ms grid
+    steps = [(b - a) / loop.period_ns for a, b in itertools.pairwise(deadlines)]
+    assert all(step >= 1 and step == int(step) for step in steps)
+    # the deadlines skipped after the overrun are exactly the ones counted as missed
+    assert sum(step - 1 for step in steps) == res.missed_deadlines
+    assert steps[5] >= 10
 
 
 def test_a_run_of_overruns_trips_the_fault_once():
