@@ -161,3 +161,24 @@ def test_daemon_killed_alone_leaves_its_worker_to_close_the_log(tmp_path, capsys
     assert stats["final"] and stats["rows_logged"] == len(ticks) and stats["rows_dropped"] == 0
     summary, _ = summary_json(path, capsys)
     assert summary["log_complete"] and not summary["truncated"] and summary["ticks"] == len(ticks)
+
+
+def test_a_file_cut_at_any_moment_loses_at_most_the_open_chunk(tmp_path, rotary):
+    """What a SIGKILL leaves is the file as flushed so far: every closed chunk is recovered."""
+    from stewart_rt.mcap_log import LogWriter, demo_rows
+
+    chunk = 8192
+    path, cut = tmp_path / "live.mcap", tmp_path / "cut.mcap"
+    writer = LogWriter(path, {}, chunk_size=chunk, max_chunk_age_s=None)
+    ints, floats = demo_rows(rotary, 600, with_measured_pose=True)
+    smallest_message = 100  # bytes: every channel message is longer than this
+    for start in range(0, 600, 37):
+        writer.write_rows(ints[start : start + 37], floats[start : start + 37])
+        writer.flush()
+        cut.write_bytes(path.read_bytes())  # the file a kill at this moment would leave
+        log = read_log(cut, warn=False)
+        assert log.truncated
+        assert 0 <= writer.messages_written - log.message_count <= chunk // smallest_message
+        ticks = [m.data["tick"] for m in log.topic("/timing")]
+        assert ticks == list(range(len(ticks)))
+    writer.close()
