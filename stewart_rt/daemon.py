@@ -494,6 +494,7 @@ class Daemon:
                 rotate_size_bytes=cfg.log.rotate_size_bytes,
                 rotate_duration_s=cfg.log.rotate_duration_s,
                 platform=self.platform,
+                status_source=self.status,
             )
             rec.start()
             self._threads.append(rec)
