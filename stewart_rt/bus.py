@@ -42,7 +42,7 @@ from stewart_rt.messages import (
     Telemetry,
     encode,
 )
-from stewart_rt.zenoh_config import ZenohConfigError, open_daemon_session
+from stewart_rt.zenoh_config import open_daemon_session
 
 log = logging.getLogger(__name__)
 
@@ -186,12 +186,10 @@ class ZenohBus:
         if self.session is not None:
             raise RuntimeError("ZenohBus already started")
         cfg = self.config
-        try:
-            self.session, self.networking = open_daemon_session(
-                config_file=cfg.zenoh_config, listen=cfg.listen, connect=cfg.connect
-            )
-        except ZenohConfigError as exc:
-            raise ValueError(str(exc)) from None
+        # A bad config file or endpoint raises ZenohConfigError (a ValueError), one line.
+        self.session, self.networking = open_daemon_session(
+            config_file=cfg.zenoh_config, listen=cfg.listen, connect=cfg.connect
+        )
         s, k = self.session, self.keys
         self._reader = self.ports.ring.reader()  # telemetry from now on
         # BLOCK even for telemetry: DROP silently loses bursts (SPEC §8), while a blocked put only

@@ -255,3 +255,11 @@ def test_status_with_no_daemon_exits_1():
     r = cli("status", "--timeout", "0.5", "--connect", f"tcp/127.0.0.1:{free_port()}")
     assert r.returncode == 1
     assert "no daemon answered on stewart/stewart/status" in r.stderr
+
+
+def test_the_daemon_reports_a_bad_zenoh_config_in_one_line():
+    r = cli("run", "--no-realtime", "--duration", "1", "--zenoh-config", "/nonexistent/zenoh.json5")
+    assert r.returncode == 2
+    last = r.stderr.strip().splitlines()[-1]
+    assert last == "stewart-rt run: error: --zenoh-config: no such file: /nonexistent/zenoh.json5"
+    assert "Traceback" not in r.stderr

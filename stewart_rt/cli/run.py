@@ -80,7 +80,10 @@ def run(args: argparse.Namespace) -> int:
             flush=True,
         )
     try:
-        daemon.start_threads(log_path=cfg.log.mcap, rerun=cfg.log.rerun, bus=cfg.bus.enabled)
+        try:
+            daemon.start_threads(log_path=cfg.log.mcap, rerun=cfg.log.rerun, bus=cfg.bus.enabled)
+        except ValueError as exc:  # a bad Zenoh config or endpoint (ZenohConfigError): one line
+            raise CliError(str(exc)) from None
         summary = daemon.run(duration_s=args.duration)
     except DriverError as exc:
         raise CliError(f"driver: {exc}") from None
