@@ -118,17 +118,27 @@ def bench_put_to_ports(count: int) -> None:
     raw.close()
     raw_us = np.array([(t - sent[decode(Setpoint, p).seq]) / 1e3 for t, p in arrivals])
 
-    ports = LoopbackPorts("bench")
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with ZenohBus(ports, BusConfig(name="bench", listen=endpoint)) as bus:
-        sent = run_publisher(endpoint, bus.keys.setpoint, 200.0, count)
-    bus_us = np.array([(handed - stamp) / 1e3 for _, stamp, handed in ports.accepted])
+    class StampingPorts(LoopbackPorts):
+        """Ports that only decode and stamp: what the bus itself adds to raw Zenoh."""
+
+        def on_setpoint_payload(self, payload: bytes) -> None:
+            sp = decode(Setpoint, payload)
+            self.accepted.append((sp.seq, sp.stamp_ns, time.time_ns()))
+
+    results = {}
+    for label, kind in (("bus → ports that only decode", StampingPorts), ("bus → ports accepted it", LoopbackPorts)):
+        ports = kind("bench")
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        with ZenohBus(ports, BusConfig(name="bench", listen=endpoint)) as bus:
+            run_publisher(endpoint, bus.keys.setpoint, 200.0, count)
+        results[label] = np.array([(handed - stamp) / 1e3 for _, stamp, handed in ports.accepted])
     print(f"\n1. setpoint put (another process, 200 Hz, {count} puts) → delivered")
-    print(f"   received {len(raw_us)}/{count} raw, {len(bus_us)}/{count} accepted by the ports")
+    print(f"   received {len(raw_us)}/{count} raw; " + ", ".join(f"{len(v)}/{count}" for v in results.values()))
     base = summary(raw_us)
     print("   " + row("raw Zenoh one-way (baseline)", base))
-    s = summary(bus_us)
-    print("   " + row("bus → ports accepted it", s) + f"  ({s['median_us'] - base['median_us']:+.0f} µs)")
+    for label, values in results.items():
+        s = summary(values)
+        print("   " + row(label, s) + f"  ({s['median_us'] - base['median_us']:+.0f} µs)")
     seqs = iter(range(10**6, 10**7))
     cost = time_calls(lambda: ports.on_setpoint_payload(setpoint([0.002, 0, 0, 0, 0, 0], seq=next(seqs))), 300, 20)
     print("   " + row("of which ports decode+validate (in process)", summary(cost)))
