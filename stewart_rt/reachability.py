@@ -105,3 +105,64 @@ def check_pose(
         condition_number_max=condition_number_max,
         reasons=reasons,
     )
+
+
+class ReachabilityChecker:
+    """:func:`check_pose`'s verdict through the compiled tick kernel, for the setpoint hot path.
+
+    Same rules (eq. 2.43 solutions, angle limits or stroke, condition number of the scaled leg
+    Jacobian) at a few µs instead of ≈150 µs; tests check it agrees with :func:`check_pose`.
+    """
+
+    def __init__(self, platform: Platform, mapper: PulseMapper | None, condition_number_max: float):
+        from stewart_rt.kernels import TickKinematics
+
+        self.platform = platform
+        if mapper is None:
+            home = kin.home_servo_angles(platform) if platform.is_rotary else np.zeros(6)
+            mapper = PulseMapper(platform, home) if platform.is_rotary else None
+        self._tick = TickKinematics(platform, mapper) if mapper is not None else None
+        self._tick_prismatic = None if mapper is not None else _PrismaticTick(platform)
+        self.condition_number_max = condition_number_max
+        self._lo = np.array([c.angle_min_rad for c in platform.calibration], dtype=float)
+        self._hi = np.array([c.angle_max_rad for c in platform.calibration], dtype=float)
+        self._scale = np.ones(6)
+        self._scale[3:] = 1.0 / platform.characteristic_length_m
+
+    def reasons(self, pose: np.ndarray) -> list[str]:
+        """Why the (finite) pose is not reachable; an empty list means it is."""
+        reasons: list[str] = []
+        if self._tick is not None:
+            r = self._tick(pose)
+            bad = ~r.reachable
+            if bad.any():
+                reasons.append(f"no real servo angle (eq. 2.43) on legs {[int(i) + 1 for i in np.flatnonzero(bad)]}")
+            with np.errstate(invalid="ignore"):
+                out = r.reachable & ((r.servo_angles_rad < self._lo) | (r.servo_angles_rad > self._hi))
+            if out.any():
+                reasons.append(f"servo angle outside its limits on legs {[int(i) + 1 for i in np.flatnonzero(out)]}")
+            J = r.leg_jacobian
+        else:
+            lengths, J = self._tick_prismatic(pose)
+            out = (lengths < self.platform.leg_length_min_m) | (lengths > self.platform.leg_length_max_m)
+            if out.any():
+                reasons.append(
+                    f"leg length outside its stroke (eq. 2.61) on legs {[int(i) + 1 for i in np.flatnonzero(out)]}"
+                )
+        s = np.linalg.svd(J * self._scale, compute_uv=False)
+        cond = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+        if not cond <= self.condition_number_max:
+            reasons.append(f"near-singular pose: condition number {cond:.1f} exceeds {self.condition_number_max:g}")
+        return reasons
+
+
+class _PrismaticTick:
+    def __init__(self, platform: Platform):
+        from stewart_rt.kernels import TickKinematics
+
+        dummy = PulseMapper(platform, np.zeros(6))
+        self._tick = TickKinematics(platform, dummy)
+
+    def __call__(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = self._tick(pose)
+        return r.leg_lengths_m, r.leg_jacobian

@@ -22,7 +22,7 @@ from stewart_rt.geometry import Platform
 from stewart_rt.messages import Setpoint
 from stewart_rt.motion import QuinticMove, move_duration
 from stewart_rt.pwm import PulseMapper
-from stewart_rt.reachability import check_pose
+from stewart_rt.reachability import ReachabilityChecker
 
 if TYPE_CHECKING:  # config is an edge module: only its types are used here
     from stewart_rt.config import SafetyConfig
@@ -49,6 +49,7 @@ class SetpointValidator:
         self.lo = np.asarray(safety.envelope_min, dtype=float)
         self.hi = np.asarray(safety.envelope_max, dtype=float)
         self._last_seq: dict[str, int] = {}
+        self._reachability = ReachabilityChecker(platform, mapper, safety.condition_number_max)
 
     def check_pose(self, pose: np.ndarray) -> None:
         """Raise :class:`Rejection` unless the pose is finite, in the envelope and reachable."""
@@ -61,11 +62,10 @@ class SetpointValidator:
                 f"{AXES[i]}={pose[i]:.4g} outside [{self.lo[i]:.4g}, {self.hi[i]:.4g}]" for i in np.flatnonzero(out)
             ]
             raise Rejection("out_of_envelope", "out of envelope: " + "; ".join(parts))
-        report = check_pose(self.platform, pose, self.mapper, self.safety.condition_number_max)
-        if not report.reachable:
-            near_singular_only = all("condition number" in r for r in report.reasons)
-            reason = "near_singular" if near_singular_only else "unreachable"
-            raise Rejection(reason, "; ".join(report.reasons))
+        reasons = self._reachability.reasons(pose)
+        if reasons:
+            near_singular_only = all("condition number" in r for r in reasons)
+            raise Rejection("near_singular" if near_singular_only else "unreachable", "; ".join(reasons))
 
     def check(self, setpoint: Setpoint, now_ns: int) -> np.ndarray:
         """Validate a decoded setpoint; returns the target pose or raises :class:`Rejection`."""

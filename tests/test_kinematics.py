@@ -168,3 +168,13 @@ def test_condition_number_is_scale_free(thesis):
 def test_bad_pose_is_a_clear_error(bad):
     with pytest.raises(kin.PoseError, match="pose"):
         kin.as_pose(bad)
+
+
+@settings(max_examples=80, deadline=None)
+@given(pose_unit)
+def test_compiled_reachability_agrees_with_check_pose(rotary, thesis, u):
+    from stewart_rt.reachability import ReachabilityChecker
+
+    for platform, pose in ((rotary, u * np.array([0.1, 0.1, 0.06, 0.8, 0.8, 1.0])), (thesis, u * 0.8)):
+        fast = ReachabilityChecker(platform, None, 30.0)
+        assert fast.reasons(pose) == check_pose(platform, pose, condition_number_max=30.0).reasons
