@@ -191,6 +191,11 @@ class BoardEmulator:
             raise ValueError("feedback_channels: must not reuse a servo channel")
         if not baud > 0:
             raise ValueError(f"baud: must be positive, got {baud}")
+        top = mp.MAX_CHANNEL if protocol == "maestro" else 31
+        if any(not 0 <= c <= top for c in (*channels, *feedback_channels)):
+            raise ValueError(f"channels: channel numbers must be 0..{top}")
+        if not 0 <= device_number <= 127:
+            raise ValueError(f"device_number: must be 0..127, got {device_number}")
         self.protocol = protocol
         self.platform = platform
         self.baud = int(baud)

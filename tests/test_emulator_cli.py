@@ -61,14 +61,18 @@ def test_emulator_process_serves_a_driver_and_exits_0_on_sigterm(rotary, board):
     assert not os.path.lexists(link)
 
 
-def test_bad_arguments_are_one_line_errors():
-    out = subprocess.run(
-        [sys.executable, "-m", "stewart_rt.cli", "emulate-board", "--preset", "thesis"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert out.returncode == 2
-    assert out.stderr.strip().splitlines() == [
-        "stewart-rt emulate-board: error: platform: the emulated board drives RC servos; 'thesis' is not rotary"
-    ]
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--preset", "thesis"], "platform: the emulated board drives RC servos; 'thesis' is not rotary"),
+        (["--baud", "0"], "baud: must be positive, got 0"),
+        (["--channels", "0,1,2"], "channels: expected 6 servo channels and 0 or 6 feedback channels"),
+        (["--feedback-channels", "5,6,7,8,9,10"], "feedback_channels: must not reuse a servo channel"),
+        (["--device-number", "300"], "device_number: must be 0..127, got 300"),
+    ],
+)
+def test_bad_arguments_are_one_line_errors(argv, message, capsys):
+    from stewart_rt.cli import main
+
+    assert main(["emulate-board", *argv]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"stewart-rt emulate-board: error: {message}"]

@@ -73,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
         emulator = BoardEmulator(
             protocol,
             platform,
-            baud=args.baud or backend.baud,
-            channels=args.channels or backend.channels,
+            baud=_pick(args.baud, backend.baud),
+            channels=_pick(args.channels, backend.channels),
             feedback_channels=feedback if protocol == "maestro" else (),
             counts_at_pulse_min=_pick(args.counts_at_pulse_min, backend.feedback_counts_at_pulse_min),
             counts_at_pulse_max=_pick(args.counts_at_pulse_max, backend.feedback_counts_at_pulse_max),
