@@ -103,8 +103,8 @@ def decode_errors(code: int) -> tuple[str, ...]:
 
 
 def quarter_us(pulse_widths_us: np.ndarray) -> list[int]:
-    """Pulse widths in µs → the Maestro's integer quarter-µs units."""
-    return [round(p * 4) for p in np.asarray(pulse_widths_us, dtype=float)]
+    """Pulse widths in µs → the Maestro's integer quarter-µs units (round half to even, as ``round``)."""
+    return np.rint(np.asarray(pulse_widths_us, dtype=float) * 4).astype(np.int64).tolist()
 
 
 def contiguous_runs(channels: list[int]) -> list[list[int]]:
@@ -137,6 +137,45 @@ def target_frames(
         else:
             out += set_multiple_targets(run[0], [by_channel[ch] for ch in run], protocol, device_number)
     return out
+
+
+class TargetEncoder:
+    """The bytes of :func:`target_frames`, laid out once: per tick only the data bytes change.
+
+    Building frames in Python each tick cost ~15 µs; filling a template through numpy costs ~3 µs.
+    """
+
+    def __init__(
+        self,
+        channels: tuple[int, ...],
+        *,
+        multi_target: bool = True,
+        protocol: str = "compact",
+        device_number: int = 12,
+    ):
+        leg_of = {ch: leg for leg, ch in enumerate(channels)}
+        buf = bytearray()
+        self.pos_lo = np.empty(len(channels), dtype=np.intp)
+        runs = contiguous_runs(list(channels)) if multi_target else [[ch] for ch in channels]
+        for run in runs:
+            if len(run) == 1:
+                buf += frame(SET_TARGET, [run[0]], protocol, device_number)
+            else:
+                buf += frame(SET_MULTIPLE_TARGETS, [len(run), run[0]], protocol, device_number)
+            for ch in run:
+                self.pos_lo[leg_of[ch]] = len(buf)
+                buf += b"\0\0"
+        self.pos_hi = self.pos_lo + 1
+        self._buf = buf
+        self._view = np.frombuffer(self._buf, dtype=np.uint8)
+
+    def encode(self, targets_qus: np.ndarray) -> bytes:
+        q = np.asarray(targets_qus, dtype=np.int64)
+        if q.min() < 0 or q.max() >= 1 << 14:
+            raise ValueError(f"targets {q.tolist()} quarter-µs are outside 0..16383")
+        self._view[self.pos_lo] = q & 0x7F
+        self._view[self.pos_hi] = (q >> 7) & 0x7F
+        return bytes(self._buf)
 
 
 def counts_to_pulses(
@@ -204,6 +243,9 @@ class MaestroDriver(Driver):
         self.link: SerialLink | None = None
         self.startup_errors: tuple[str, ...] = ()
         self._reads = 0
+        self._pot_request = b"".join(self._fb([ch], GET_POSITION) for ch in self.feedback_channels)
+        self._errors_request = self._fb(b"", GET_ERRORS)
+        self._encoder: TargetEncoder | None = None
         self.check_rate(multi_target is not False)
 
     # -- wire budget ---------------------------------------------------------------------------
@@ -277,6 +319,12 @@ class MaestroDriver(Driver):
             self.link.close()
             self.link = None
             raise
+        self._encoder = TargetEncoder(
+            self.channels,
+            multi_target=bool(self.multi_target),
+            protocol=self.backend.protocol,
+            device_number=self.backend.device_number,
+        )
         self._reads = 0
 
     def _probe_multi_target(self) -> bool:
@@ -310,9 +358,7 @@ class MaestroDriver(Driver):
     def _read(self) -> Feedback:
         self._reads += 1
         poll_errors = self._reads % self.backend.error_poll_divider == 0
-        request = b"".join(self._fb([ch], GET_POSITION) for ch in self.feedback_channels)
-        if poll_errors:
-            request += self._fb(b"", GET_ERRORS)
+        request = self._pot_request + self._errors_request if poll_errors else self._pot_request
         if not request:
             return Feedback(time.time_ns(), None, None)
         self.link.send(request)
@@ -326,7 +372,7 @@ class MaestroDriver(Driver):
                 raise BoardError(f"maestro on {self.backend.port} reports: {', '.join(bits)}", code, bits)
         if not n:
             return Feedback(stamp, None, None)
-        counts = np.array([decode_u16(reply[2 * i : 2 * i + 2]) for i in range(n)], dtype=float)
+        counts = np.frombuffer(reply, dtype="<u2", count=n).astype(float)
         return Feedback(stamp, self.counts_to_angles(counts), None)
 
     def read_feedback_counts(self) -> np.ndarray:
@@ -336,9 +382,9 @@ class MaestroDriver(Driver):
             raise DriverConfigError("backend.feedback_channels: none configured, nothing to read")
 
         def exchange() -> np.ndarray:
-            self.link.send(b"".join(self._fb([ch], GET_POSITION) for ch in self.feedback_channels))
+            self.link.send(self._pot_request)
             reply = self.link.receive(2 * len(self.feedback_channels))
-            return np.array([decode_u16(reply[2 * i : 2 * i + 2]) for i in range(len(self.feedback_channels))])
+            return np.frombuffer(reply, dtype="<u2").astype(int)
 
         return self._guarded(exchange)
 
@@ -353,19 +399,8 @@ class MaestroDriver(Driver):
         )
         return self.mapper.to_angles(pulses)
 
-    def _send_targets(self, targets_qus: list[int]) -> None:
-        self.link.send(
-            target_frames(
-                self.channels,
-                targets_qus,
-                multi_target=bool(self.multi_target),
-                protocol=self.backend.protocol,
-                device_number=self.backend.device_number,
-            )
-        )
-
     def _write(self, pulse_widths_us: np.ndarray | None, efforts: np.ndarray | None) -> None:
-        self._send_targets(quarter_us(pulse_widths_us))
+        self.link.send(self._encoder.encode(np.rint(pulse_widths_us * 4)))
 
     def _relax(self) -> None:
-        self._send_targets([0] * 6)  # target 0: the Maestro stops sending pulses
+        self.link.send(self._encoder.encode(np.zeros(6)))  # target 0: the Maestro stops sending pulses

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from drivers import maestro as mp
 from drivers.base import DriverConfigError
@@ -140,3 +142,15 @@ def test_bad_backend_settings_name_the_key(rotary, kw, message):
 def test_a_prismatic_platform_is_refused(thesis):
     with pytest.raises(DriverConfigError, match="not rotary"):
         MaestroDriver(backend(), thesis, 50.0)
+
+
+@given(
+    st.permutations(list(range(12))).map(lambda p: tuple(p[:6])),
+    st.lists(st.integers(0, 16383), min_size=6, max_size=6),
+    st.booleans(),
+    st.sampled_from(["compact", "pololu"]),
+)
+def test_precomputed_encoder_matches_the_frame_builder(channels, targets, multi, protocol):
+    enc = mp.TargetEncoder(channels, multi_target=multi, protocol=protocol, device_number=9)
+    expected = mp.target_frames(channels, targets, multi_target=multi, protocol=protocol, device_number=9)
+    assert enc.encode(np.array(targets)) == expected
