@@ -153,21 +153,25 @@ def _print_one(doc: dict, result) -> None:
 def comparison_table(scenario: str, docs: list[dict]) -> str:
     """Markdown: max |e| per leg for each controller, beside the thesis's Table 4.3–4.5 rows."""
     lines = [
-        "| controller | " + " | ".join(f"leg {i}" for i in range(1, 7)) + " | HF>50Hz (mean) | diverged |",
-        "|---|" + "---|" * 8,
+        "| controller | "
+        + " | ".join(f"leg {i}" for i in range(1, 7))
+        + " | pose m | pose rad | HF>50Hz (mean) | diverged |",
+        "|---|" + "---|" * 10,
     ]
     for d in docs:
         m = d["max_abs_error_after_1s_m"]
         hf = [x for x in d["effort_hf_fraction"] if x is not None]
+        pe = d["max_pose_error_after_1s"]
         lines.append(
             f"| {d['controller']} | "
             + " | ".join(_fmt(x) for x in m)
+            + f" | {_fmt(pe['position_m'])} | {_fmt(pe['rotation_rad'])}"
             + f" | {_fmt(float(np.mean(hf)) if hf else None)} | {'yes' if d['diverged'] else 'no'} |"
         )
     if scenario in THESIS_MAX_ERROR_M:
         for ctl, vals in THESIS_MAX_ERROR_M[scenario].items():
             lines.append(
-                f"| thesis {ctl} (Table {THESIS_TABLE[scenario]}) | " + " | ".join(_fmt(x) for x in vals) + " | | |"
+                f"| thesis {ctl} (Table {THESIS_TABLE[scenario]}) | " + " | ".join(_fmt(x) for x in vals) + " | | | | |"
             )
     return "\n".join(lines)
 

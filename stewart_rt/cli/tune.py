@@ -47,7 +47,12 @@ def register(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--gains", default=None, metavar="FILE", help="starting gains (default: the shipped set)")
     p.add_argument("--out", required=True, metavar="FILE", help="gains TOML to write")
-    p.add_argument("--sensors", choices=("scenario", "realistic"), default="scenario", help="plant sensor model")
+    p.add_argument(
+        "--sensors",
+        choices=("scenario", "realistic", "both"),
+        default="scenario",
+        help="plant sensors: the scenario's, sim_plant.realistic_sensors, or both (each scenario scored twice)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
 
@@ -87,13 +92,12 @@ def run(args: argparse.Namespace) -> int:
     except GainsError as exc:
         raise CliError(str(exc)) from None
 
-    sensors = None
-    if args.sensors == "realistic":
-        from sim_plant import realistic_sensors
+    from sim_plant import realistic_sensors
 
-        sensors = realistic_sensors(platform)
+    sensor_sets = {"scenario": [None], "realistic": [realistic_sensors(platform)]}
+    sensor_sets["both"] = sensor_sets["scenario"] + sensor_sets["realistic"]
 
-    def plant_factory(sc):
+    def plant_factory(sc, sensors):
         return lambda: sc.make_plant(platform, seed=args.seed, sensors=sensors)
 
     trajectories = {}
@@ -103,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
         weight = 1.0
         if args.weights == "thesis" and sc.name in THESIS_MAX_ERROR_M:
             weight = 1.0 / float(np.mean(THESIS_MAX_ERROR_M[sc.name]["pb-sismc"]))
-        cases.append((plant_factory(sc), traj, weight))
+        for sensors in sensor_sets[args.sensors]:
+            cases.append((plant_factory(sc, sensors), traj, weight))
     scenario_label = ",".join(s.name for s in scenarios)
 
     gains = Gains(out.stem, platform.name, rate, dict(start.controllers), 0.0)
