@@ -77,6 +77,8 @@ class RunSummary:
     lateness_max_us: float = 0.0
     compute_p50_us: float = 0.0
     compute_max_us: float = 0.0
+    control_p50_us: float = 0.0  # compute without driver I/O (on sim: without the simulated physics)
+    control_p99_us: float = 0.0
     telemetry_dropped: int = 0
     log_dropped: int = 0
     final_pose_error_m: float | None = None
@@ -322,18 +324,22 @@ class Daemon:
             self._event(ev.kind, ev.message)
         self.supervisor.events.clear()
 
-    def _tick_fn(self, info: TickInfo) -> None:
+    def _tick_fn(self, info: TickInfo) -> float:
+        """One read → update → write; returns the µs spent in driver I/O."""
         now_ns = time.time_ns()
         now_s = (info.start_ns - self._t0_ns) * 1e-9
         self._tick = info.tick
         fb = None
         if self.state == "fault":
             self._try_reconnect(info.start_ns)
+        io_ns = 0
         if self.state != "fault":
+            t_io = time.monotonic_ns()
             try:
                 fb = self.driver.read()
             except Exception as exc:  # a DriverFault or anything the link threw
                 self._enter_driver_fault(exc, info.start_ns)
+            io_ns += time.monotonic_ns() - t_io
         self._handle_commands(now_s)
         if self._stopping_at is None and self._stop_requested.is_set():
             self._begin_stop(now_s)
@@ -365,6 +371,7 @@ class Daemon:
         pulses = None
         clamped = np.zeros(6, dtype=bool)
         if self.state != "fault":
+            t_io = time.monotonic_ns()
             try:
                 if self.supervisor.state == "estop" and self.supervisor.relaxed:
                     self.driver.relax()
@@ -378,8 +385,10 @@ class Daemon:
                     self.driver.write(efforts=effort)
             except Exception as exc:
                 self._enter_driver_fault(exc, info.start_ns)
+            io_ns += time.monotonic_ns() - t_io
         self._write_row(info, now_ns, pose, ref, q_meas, ctl, effort, pulses, clamped)
         self._update_state()
+        return io_ns / 1e3
 
     def _write_row(self, info, now_ns, pose, ref, q_meas, ctl, effort, pulses, clamped) -> None:
         ints, f = self.ring.slot()
@@ -540,8 +549,8 @@ class Daemon:
             self._event("info", f"started: {self.driver.kind} backend, {self.controller_kind}, {self.rate_hz:g} Hz")
             end_s = duration_s
 
-            def tick(info: TickInfo) -> None:
-                self._tick_fn(info)
+            def tick(info: TickInfo) -> float:
+                io_us = self._tick_fn(info)
                 t = (info.start_ns - self._t0_ns) * 1e-9
                 if end_s is not None and t >= end_s and self._stopping_at is None:
                     self._stop_requested.set()
@@ -549,6 +558,7 @@ class Daemon:
                     t >= self._park_until or self.state == "fault" or self.supervisor.state == "estop"
                 ):
                     self._stop.set()
+                return io_us
 
             loop.run(tick, self._stop, max_ticks=max_ticks, on_overrun_fault=self._on_overrun_fault)
             self.realtime = loop.result.realtime
@@ -597,6 +607,8 @@ class Daemon:
             lateness_max_us=t["lateness_max_us"],
             compute_p50_us=t["compute_p50_us"],
             compute_max_us=t["compute_max_us"],
+            control_p50_us=t["control_p50_us"],
+            control_p99_us=t["control_p99_us"],
             log_dropped=getattr(rec, "dropped", 0) if rec is not None else 0,
             final_pose_error_m=err,
             log_files=list(getattr(rec, "files", []) or []) if rec is not None else [],

@@ -73,20 +73,23 @@ def drop_realtime() -> None:
 
 
 class TimingWindow:
-    """Lateness and compute time of the last N ticks, for p50/p99/max without allocation per tick."""
+    """Lateness, compute and driver-I/O time of the last N ticks (about a minute at 1 kHz), for
+    p50/p99/max without allocation per tick."""
 
-    def __init__(self, size: int = 4096):
+    def __init__(self, size: int = 65536):
         self.lateness_us = np.zeros(size)
         self.compute_us = np.zeros(size)
+        self.io_us = np.zeros(size)
         self.n = 0
         self.size = size
         self.max_lateness_us = 0.0
         self.max_compute_us = 0.0
 
-    def add(self, lateness_us: float, compute_us: float) -> None:
+    def add(self, lateness_us: float, compute_us: float, io_us: float = 0.0) -> None:
         i = self.n % self.size
         self.lateness_us[i] = lateness_us
         self.compute_us[i] = compute_us
+        self.io_us[i] = io_us
         self.n += 1
         if lateness_us > self.max_lateness_us:
             self.max_lateness_us = lateness_us
@@ -96,11 +99,14 @@ class TimingWindow:
     def stats(self) -> dict[str, float]:
         k = min(self.n, self.size)
         if k == 0:
-            return {f"{a}_{b}_us": 0.0 for a in ("lateness", "compute") for b in ("p50", "p99", "max")}
+            out = {f"{a}_{b}_us": 0.0 for a in ("lateness", "compute") for b in ("p50", "p99", "max")}
+            return {**out, "control_p50_us": 0.0, "control_p99_us": 0.0}
         lat, comp = self.lateness_us[:k], self.compute_us[:k]
         p_lat = np.percentile(lat, [50, 99])
         p_comp = np.percentile(comp, [50, 99])
         return {
+            "control_p50_us": float(np.percentile(comp - self.io_us[:k], 50)),
+            "control_p99_us": float(np.percentile(comp - self.io_us[:k], 99)),
             "lateness_p50_us": float(p_lat[0]),
             "lateness_p99_us": float(p_lat[1]),
             "lateness_max_us": float(self.max_lateness_us),
@@ -134,7 +140,9 @@ class LoopResult:
 class FixedRateLoop:
     """Runs ``tick(info)`` at ``rate_hz`` until ``stop`` is set or ``max_ticks`` ran.
 
-    ``tick`` returns nothing; its compute time is measured here. ``on_overrun_fault`` is called
+    ``tick`` may return the µs it spent in driver I/O, so the stats can separate the control
+    computation from the link (or, on the sim backend, the simulated physics); its compute time
+    is measured here. ``on_overrun_fault`` is called
     once when ``overrun_fault_count`` consecutive ticks overran.
     """
 
@@ -159,7 +167,7 @@ class FixedRateLoop:
 
     def run(
         self,
-        tick: Callable[[TickInfo], None],
+        tick: Callable[[TickInfo], float | None],
         stop: threading.Event,
         max_ticks: int | None = None,
         on_overrun_fault: Callable[[int], None] | None = None,
@@ -191,9 +199,9 @@ class FixedRateLoop:
                 lateness_us = (t0 - deadline) / 1e3
                 info = TickInfo(res.ticks, deadline, t0, (t0 - prev_start) * 1e-9, lateness_us, res.missed_deadlines)
                 prev_start = t0
-                tick(info)
+                io_us = tick(info)
                 t1 = clock()
-                res.timing.add(lateness_us, (t1 - t0) / 1e3)
+                res.timing.add(lateness_us, (t1 - t0) / 1e3, io_us or 0.0)
                 res.ticks += 1
                 next_deadline = deadline + period
                 if t1 > next_deadline:

@@ -154,6 +154,8 @@ class TimingStats(msgspec.Struct, kw_only=True):
     compute_p50_us: float = 0.0
     compute_p99_us: float = 0.0
     compute_max_us: float = 0.0
+    control_p50_us: float = 0.0  # compute without driver I/O (on the sim backend: without the physics)
+    control_p99_us: float = 0.0
 
 
 class Status(_Message):
