@@ -48,13 +48,15 @@ def total_variation_per_s(t: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def high_frequency_fraction(t: np.ndarray, u: np.ndarray, cutoff_hz: float = HF_CUTOFF_HZ) -> np.ndarray:
-    """Share of each column's power above ``cutoff_hz``, mean removed (one-sided periodogram).
+    """Share of each column's power above ``cutoff_hz``: Hann-windowed periodogram, mean removed.
 
     Returns 0 for a constant signal. The DC component is excluded so a steady holding force
-    does not hide chattering.
+    does not hide chattering, and the Hann window keeps the large low-frequency tracking effort
+    (10⁵ N at 3 Hz in the disturbance scenario) from leaking above the cut-off, which a
+    rectangular window does at the 10⁻³ level.
     """
     dt = _dt(t)
-    x = u - np.mean(u, axis=0)
+    x = (u - np.mean(u, axis=0)) * np.hanning(u.shape[0])[:, None]
     spec = np.abs(np.fft.rfft(x, axis=0)) ** 2
     freqs = np.fft.rfftfreq(u.shape[0], dt)
     total = np.sum(spec, axis=0)

@@ -148,3 +148,18 @@ def test_servo_command_angle_adds_torque_over_stiffness(rotary):
     k = rotary.servo.stiffness_nm_per_rad
     alpha = servo_command_angles(rotary, np.full(6, 0.3), np.array([k * 0.01, 0, -k * 0.02, 0, 0, 0]))
     np.testing.assert_allclose(alpha, [0.31, 0.3, 0.28, 0.3, 0.3, 0.3])
+
+
+def test_semi_implicit_super_twisting_settles_without_chattering():
+    """On ṡ = δ − r (nominal surface dynamics) the step drives s to 0 and w to δ, smoothly."""
+    from stewart_rt.controllers import semi_implicit_super_twist
+
+    dt, delta = 1e-3, 40.0
+    s, w, robust = 0.5, 0.0, []
+    for _ in range(400):
+        r, w, _ = semi_implicit_super_twist(s, w, 30.0, 2e4, dt, 0.25, 1.0)
+        robust.append(r)
+        s = s + dt * (delta - r)
+    assert abs(s) < 1e-9 and w == pytest.approx(delta, rel=1e-9)
+    tail = np.diff(robust[-100:])
+    assert np.max(np.abs(tail)) < 1e-9  # constant effort at the end: no numerical chattering
