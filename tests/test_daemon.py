@@ -74,7 +74,7 @@ def test_daemon_on_sim_holds_home():
     assert len(rows) == s.ticks and rows.dropped == 0
     home = kin.home_servo_angles(cfg.platform)
     q = rows.floats[-50:, ROW_SLICES["q_measured"]]
-    assert np.max(np.abs(q - home)) * cfg.platform.arm_length_m < 1e-3  # within 1 mm at the arm tip
+    assert np.max(np.abs(q - home)) * cfg.platform.arm_length_m < 1e-4  # within 0.1 mm at the arm tip
     pw = rows.floats[-1, ROW_SLICES["pulse_widths_us"]]
     assert np.all(np.abs(pw - 1500) < 40)
 
@@ -181,23 +181,22 @@ def test_sigterm_parks_and_exits_zero():
             "--no-bus",
             "--no-realtime",
             "--json",
-            "--controller",
-            "open-loop",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
     try:
-        time.sleep(4.0)  # start-up (numba cache load) plus a second of running
+        assert "stewart-rt:" in p.stderr.readline()  # the start-up line comes just before the loop
+        time.sleep(1.5)
         p.send_signal(signal.SIGTERM)
         out, err = p.communicate(timeout=30)
     finally:
         p.kill()
     assert p.returncode == 0, err
     s = json.loads(out)
-    assert s["state"] == "stopped" and s["ticks"] > 0
-    assert s["final_pose_error_m"] is not None and s["final_pose_error_m"] < 5e-4  # parked at home
+    assert s["state"] == "stopped" and s["ticks"] > 500
+    assert s["final_pose_error_m"] is not None and s["final_pose_error_m"] < 2e-4  # parked at home
 
 
 @pytest.mark.parametrize(

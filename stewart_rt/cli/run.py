@@ -70,15 +70,15 @@ def run(args: argparse.Namespace) -> int:
     except (GainsError, DriverError, ConfigError, ValueError) as exc:
         raise CliError(str(exc)) from None
     install_signal_handlers(daemon)
-    if not args.json:
-        print(
-            f"stewart-rt: {cfg.platform.name} on {cfg.backend.kind}, {cfg.controller.kind} at {cfg.loop.rate_hz:g} Hz; "
-            f"feedback: {daemon.feedback}"
-            + (f"; Zenoh keys stewart/{cfg.bus.name}/..." if cfg.bus.enabled else "")
-            + ("" if args.duration else "; Ctrl-C parks at home and exits"),
-            file=sys.stderr,
-            flush=True,
-        )
+    # The start-up line goes to stderr, so it never mixes with --json on stdout.
+    print(
+        f"stewart-rt: {cfg.platform.name} on {cfg.backend.kind}, {cfg.controller.kind} at {cfg.loop.rate_hz:g} Hz; "
+        f"feedback: {daemon.feedback}"
+        + (f"; Zenoh keys stewart/{cfg.bus.name}/..." if cfg.bus.enabled else "")
+        + ("" if args.duration else "; Ctrl-C parks at home and exits"),
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         try:
             daemon.start_threads(log_path=cfg.log.mcap, rerun=cfg.log.rerun, bus=cfg.bus.enabled)
