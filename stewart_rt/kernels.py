@@ -17,6 +17,25 @@ from stewart_rt.geometry import Platform
 from stewart_rt.pwm import PulseMapper
 
 
+@njit(cache=True, nogil=True, inline="always")
+def rotation_entries(roll, pitch, yaw):  # pragma: no cover - compiled
+    """R = Rz(yaw)·Ry(pitch)·Rx(roll) (eq. 2.15–2.17) as nine scalars, row by row, for kernels."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    )
+
+
 @njit(cache=True, fastmath=False, nogil=True)
 def tick_kinematics_kernel(
     pose,
@@ -40,18 +59,7 @@ def tick_kinematics_kernel(
     out_clamped,
 ):  # pragma: no cover - compiled; covered through tests of TickKinematics
     """Leg lengths, servo angles (with reachability), leg Jacobian and clamped pulses in place."""
-    cr, sr = math.cos(pose[3]), math.sin(pose[3])
-    cp, sp = math.cos(pose[4]), math.sin(pose[4])
-    cy, sy = math.cos(pose[5]), math.sin(pose[5])
-    r00 = cy * cp
-    r01 = cy * sp * sr - sy * cr
-    r02 = cy * sp * cr + sy * sr
-    r10 = sy * cp
-    r11 = sy * sp * sr + cy * cr
-    r12 = sy * sp * cr - cy * sr
-    r20 = -sp
-    r21 = cp * sr
-    r22 = cp * cr
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_entries(pose[3], pose[4], pose[5])
     mx, my, mz = pose[0], pose[1], pose[2] + h0
     n_unreach = 0
     for i in range(6):

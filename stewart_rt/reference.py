@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from stewart_rt.geometry import Platform
+from stewart_rt.kernels import rotation_entries
 
 
 @dataclass(frozen=True)
@@ -44,18 +45,9 @@ def reference_kernel(
     pose, pose_rate, pose_acc, base, anchors, beta, r_m, rod, h0, rotary, q, qd, qdd, Jx, Jxd
 ):  # pragma: no cover - compiled; covered through tests of reference_from_pose
     """q, q̇, q̈, J_x, J̇_x in place. Returns a bit mask of unreachable legs (0 = all reachable)."""
-    cr, sr = math.cos(pose[3]), math.sin(pose[3])
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_entries(pose[3], pose[4], pose[5])
     cp, sp = math.cos(pose[4]), math.sin(pose[4])
     cy, sy = math.cos(pose[5]), math.sin(pose[5])
-    r00 = cy * cp
-    r01 = cy * sp * sr - sy * cr
-    r02 = cy * sp * cr + sy * sr
-    r10 = sy * cp
-    r11 = sy * sp * sr + cy * cr
-    r12 = sy * sp * cr - cy * sr
-    r20 = -sp
-    r21 = cp * sr
-    r22 = cp * cr
     dr, dp, dy = pose_rate[3], pose_rate[4], pose_rate[5]
     # ω = T Θ̇ and Ṫ (matrix under eq. 2.52)
     t00, t01, t10, t11, t20 = cp * cy, -sy, cp * sy, cy, -sp
