@@ -94,7 +94,7 @@ class Daemon:
     """
 
     def __init__(self, config: Config, *, driver: Any = None, trajectory: str | None = None):
-        from stewart_rt.controllers import make_controller
+        from stewart_rt.controllers import make_controller, servo_command_angles
         from stewart_rt.gains import load_gains
         from stewart_rt.reference import ReferenceGenerator
 
@@ -128,6 +128,7 @@ class Daemon:
         self.controller_kind = config.controller.kind
         self.controller = make_controller(self.controller_kind, p, self.gains, self.rate_hz)
         self.fallback = make_controller("open-loop", p, self.gains, self.rate_hz)
+        self._servo_command = servo_command_angles
 
         if driver is None:
             from drivers import make_driver
@@ -376,9 +377,7 @@ class Daemon:
                 if self.supervisor.state == "estop" and self.supervisor.relaxed:
                     self.driver.relax()
                 elif self._pulses:
-                    from stewart_rt.controllers import servo_command_angles
-
-                    angles = servo_command_angles(self.platform, q_meas, effort) if self._closed_loop else ref.q
+                    angles = self._servo_command(self.platform, q_meas, effort) if self._closed_loop else ref.q
                     pulses, clamped = self.pulses(angles)
                     self.driver.write(pulse_widths_us=pulses)
                 else:
