@@ -23,7 +23,9 @@ import numpy as np
 from stewart_rt import __version__
 from stewart_rt import kinematics as kin
 from stewart_rt.config import Config, to_plain
+from stewart_rt.controllers import make_controller, servo_command_angles
 from stewart_rt.estimation import PoseEstimator
+from stewart_rt.gains import load_gains
 from stewart_rt.handoff import EventRing, LatestBox, TelemetryRing
 from stewart_rt.kernels import CompiledPulses
 from stewart_rt.loop import FixedRateLoop, TickInfo
@@ -42,6 +44,7 @@ from stewart_rt.messages import (
     decode,
 )
 from stewart_rt.pwm import PulseMapper
+from stewart_rt.reference import ReferenceGenerator
 from stewart_rt.safety import MotionSupervisor, Rejection, SetpointValidator
 
 STATE_CODE = {s: i for i, s in enumerate(STATES)}
@@ -94,10 +97,6 @@ class Daemon:
     """
 
     def __init__(self, config: Config, *, driver: Any = None, trajectory: str | None = None):
-        from stewart_rt.controllers import make_controller, servo_command_angles
-        from stewart_rt.gains import load_gains
-        from stewart_rt.reference import ReferenceGenerator
-
         self.config = config
         self.platform = config.platform
         self.name = config.bus.name
