@@ -163,3 +163,18 @@ def test_semi_implicit_super_twisting_settles_without_chattering():
     assert abs(s) < 1e-9 and w == pytest.approx(delta, rel=1e-9)
     tail = np.diff(robust[-100:])
     assert np.max(np.abs(tail)) < 1e-9  # constant effort at the end: no numerical chattering
+
+
+def test_shipped_pb_sismc_beats_the_thesis_on_every_leg_under_payload_and_disturbance(thesis):
+    # Issue 4: Table 4.5's PB-SISMC max |e| after 1 s, at a 1 kHz loop, over the scenario's 10 s.
+    from stewart_rt.simulation import load_scenario
+
+    scenario = load_scenario("thesis-payload-disturbance")
+    refs = precompute_references(thesis, make_trajectory(scenario.trajectory, thesis), RATE, 10.0)
+    ctl = make_controller("pb-sismc", thesis, load_gains(None, thesis, RATE), RATE)
+    result = run_closed_loop(thesis, scenario.make_plant(thesis), ctl, refs, RATE)
+    assert not result.diverged, result.reason
+    after = result.record.t >= 1.0
+    max_error = np.max(np.abs(result.record.error[after]), axis=0)
+    thesis_table_4_5 = np.array([5e-4, 1.8e-3, 2.3e-3, 1.7e-3, 1.7e-3, 6e-4])
+    assert np.all(max_error < thesis_table_4_5), max_error
