@@ -40,7 +40,8 @@ def test_never_outside_limits_and_clamping_is_flagged(rotary, d):
     m = mapper(rotary)
     angles = kin.home_servo_angles(rotary) + np.array(d)
     cmd = m.to_pulses(angles)
-    assert np.all(cmd.pulse_widths_us >= 500) and np.all(cmd.pulse_widths_us <= 2500)
+    pw = cmd.pulse_widths_us
+    assert np.all((pw >= 500) & (pw <= 2500))  # a pulse bound, not a timing
     raw = m.raw_pulses(angles)
     np.testing.assert_array_equal(cmd.clamped, (raw < 500 - 0.125) | (raw > 2500 + 0.125))
 
