@@ -128,6 +128,7 @@ class Daemon:
         self.controller = make_controller(self.controller_kind, p, self.gains, self.rate_hz)
         self.fallback = make_controller("open-loop", p, self.gains, self.rate_hz)
         self._servo_command = servo_command_angles
+        self._no_clamp = np.zeros(6, dtype=bool)
 
         if driver is None:
             from drivers import make_driver
@@ -368,16 +369,17 @@ class Daemon:
                 effort = None
         if effort is None:
             effort = ctl.step(ref, q_meas if q_meas is not None else ref.q, dt)
-        pulses = None
-        clamped = np.zeros(6, dtype=bool)
+        pulses, clamped = None, self._no_clamp
+        relax = self.supervisor.state == "estop" and self.supervisor.relaxed
+        if self._pulses and not relax and self.state != "fault":
+            angles = self._servo_command(self.platform, q_meas, effort) if self._closed_loop else ref.q
+            pulses, clamped = self.pulses(angles)
         if self.state != "fault":
             t_io = time.monotonic_ns()
             try:
-                if self.supervisor.state == "estop" and self.supervisor.relaxed:
+                if relax:
                     self.driver.relax()
-                elif self._pulses:
-                    angles = self._servo_command(self.platform, q_meas, effort) if self._closed_loop else ref.q
-                    pulses, clamped = self.pulses(angles)
+                elif pulses is not None:
                     self.driver.write(pulse_widths_us=pulses)
                 else:
                     self.driver.write(efforts=effort)
