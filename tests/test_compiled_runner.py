@@ -80,6 +80,33 @@ def test_compiled_runner_matches_the_python_loop_on_every_controller(scenario, s
         _assert_same_run(a, b)
 
 
+@pytest.mark.parametrize("sensors", ["scenario", "realistic"])
+def test_compiled_runner_matches_with_servo_commands_on_either_base(sensors):
+    sc, platform, rate, refs, gains = _setup("probe-contact")
+    table = cr.ReferenceTable.from_references(refs)
+    cfg = realistic_sensors(platform) if sensors == "realistic" else None
+    for kind in CONTROLLERS:
+        pulses = {}
+        for base in ("measured", "reference"):
+            g = replace(_gains(gains, kind), servo_command=base)
+            runs = [
+                run_closed_loop(
+                    platform,
+                    sc.make_plant(platform, seed=5, sensors=cfg),
+                    make_controller(kind, platform, g, rate),
+                    table if engine == "compiled" else refs,
+                    rate,
+                    actuation_delay_s=1.0 / rate,
+                    engine=engine,
+                )
+                for engine in ("python", "compiled")
+            ]
+            _assert_same_run(*runs)
+            pulses[base] = runs[1].record.pulses
+        # the base really is what the servo command is built on (open loop sends α_d either way)
+        assert np.array_equal(pulses["measured"], pulses["reference"]) == (kind == "open-loop")
+
+
 def test_compiled_runner_matches_with_noise_a_pose_tracker_and_a_late_payload(thesis):
     rate = 1000.0
     refs = precompute_references(thesis, make_trajectory("thesis-4.1", thesis), rate, DURATION_S)

@@ -153,6 +153,16 @@ def test_servo_command_angle_adds_torque_over_stiffness(rotary):
     np.testing.assert_allclose(alpha, [0.31, 0.3, 0.28, 0.3, 0.3, 0.3])
 
 
+def test_servo_command_key_round_trips_and_refuses_an_unknown_base():
+    from stewart_rt.core.gains import controller_gains_from_mapping
+
+    g = controller_gains_from_mapping("x.pb-sismc", {"kp": 1.0, "servo_command": "reference"})
+    assert g.servo_command == "reference" and g.to_toml_table()["servo_command"] == "reference"
+    assert "servo_command" not in ControllerGains().to_toml_table()  # "measured" is the default
+    with pytest.raises(GainsError, match="servo_command: must be 'measured' or 'reference'"):
+        controller_gains_from_mapping("x.pb-sismc", {"servo_command": "target"})
+
+
 def test_semi_implicit_super_twisting_settles_without_chattering():
     """On ṡ = δ − r (nominal surface dynamics) the step drives s to 0 and w to δ, smoothly."""
     from stewart_rt.core.controllers import semi_implicit_super_twist

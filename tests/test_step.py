@@ -109,9 +109,11 @@ def test_an_illegal_state_change_is_refused():
         check_transition(DaemonState.STOPPED, DaemonState.RUNNING)
 
 
-@pytest.mark.parametrize("preset", ["rotary", "thesis"])
+@pytest.mark.parametrize(
+    ("preset", "servo_command"), [("rotary", "measured"), ("rotary", "reference"), ("thesis", "measured")]
+)
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
-def test_compiled_update_gives_what_the_reference_generator_and_update_give(preset, controller):
+def test_compiled_update_gives_what_the_reference_generator_and_update_give(preset, servo_command, controller):
     """update_pose (one compiled call) against reference_from_pose + ControlStep.update, tick by tick,
     through closed-loop ticks, ticks without a reading, a non-finite reading and an unreachable pose."""
     platform = load_preset(preset)
@@ -120,6 +122,9 @@ def test_compiled_update_gives_what_the_reference_generator_and_update_give(pres
     traj = make_trajectory("fig-2.12" if platform.is_rotary else "thesis-4.1", platform)
     if controller == "pb-sismc-ap":  # no shipped table: adapt on top of pb-sismc's gains
         gains = replace(gains.for_controller("pb-sismc"), adapt_rate=20.0, payload_max_kg=300.0)
+    if servo_command != "measured":
+        gains = replace(gains.for_controller(controller) if hasattr(gains, "for_controller") else gains,
+                        servo_command=servo_command)  # fmt: skip
     python = make_control_step(platform, make_controller(controller, platform, gains, rate))
     compiled = make_control_step(platform, make_controller(controller, platform, gains, rate))
     rng = np.random.default_rng(4)

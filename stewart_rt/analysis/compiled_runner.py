@@ -3,7 +3,7 @@
 One call of :func:`closed_loop_kernel` runs every tick of a run without returning to Python:
 
     reference row k → sensors (latency, noise, quantisation) → controller (control_step_kernel)
-    → servo command α_meas + τ/k and eq. 2.51 pulses (rotary) or leg forces (prismatic)
+    → servo command α_base + τ/k (α_d or α_meas) and eq. 2.51 pulses (rotary) or leg forces (prismatic)
     → plant RK4 sub-steps (sim_plant.kernel.integrate_with)
 
 It is the same arithmetic as the Python loop, call for call: the same controller kernel on the
@@ -235,7 +235,7 @@ def _step_plant(
 def closed_loop_kernel(
     r_q, r_qd, r_qdd, r_pose, r_rate, r_jx, r_jxd,
     mode, consts, consts_unit, gains, vel_hz, pd_force, limit, adapt, st,
-    rotary, stiffness, p_home, p_pw0, p_gain, p_min, p_max, p_res,
+    rotary, stiffness, about_ref, p_home, p_pw0, p_gain, p_min, p_max, p_res,
     io, params, params_payload, payload_time, payload_on, plant_mode, q0,
     dt, h, n_sub, delay_ticks, frac, h_frac, n_sub_frac,
     noise, has_noise, resolution, latency,
@@ -327,7 +327,8 @@ def closed_loop_kernel(
             break
         if rotary:
             for i in range(6):
-                angles[i] = qm[i] + u[i] / stiffness if mode != 0 else r_q[k, i]
+                base_angle = r_q[k, i] if about_ref else qm[i]
+                angles[i] = base_angle + u[i] / stiffness if mode != 0 else r_q[k, i]
             pulses_kernel(angles, p_home, p_pw0, p_gain, p_min, p_max, p_res, pw, clamped)
         # write: queue the command; it reaches the actuators delay_ticks·dt + frac later
         tail = (head + queued) % (delay_ticks + 1)
@@ -439,7 +440,7 @@ def run_case(
     closed_loop_kernel(
         tb.q, tb.qd, tb.qdd, tb.pose, tb.pose_rate, tb.jacobian, tb.jacobian_dot,
         *ctl_args,
-        rotary, stiffness, home, pw0, gain, pmin, pmax, res,
+        rotary, stiffness, ctl.commands_about_reference, home, pw0, gain, pmin, pmax, res,
         snap.io.copy(), snap.params, snap.params_payload, snap.payload_time_s, snap.payload_on, snap.mode,
         snap.actuator_positions,
         dt, case.h, case.n_sub, case.delay_ticks, case.delay_frac_s, case.h_frac, case.n_sub_frac,

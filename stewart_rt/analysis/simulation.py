@@ -14,7 +14,8 @@ timing of the thesis's comparison; the CLIs default to one tick (:data:`DEFAULT_
 Measurement latency is the sensors' own ``latency_s`` (:class:`RunConditions`).
 
 On the thesis (prismatic) preset the effort (N) goes to the legs; on the rotary preset the step
-turns it into a servo angle command α_meas + τ/k and a pulse (eq. 2.51); open loop sends
+turns it into a servo angle command α_base + τ/k (α_d or α_meas, docs/control.md "Servo
+command") and a pulse (eq. 2.51); open loop sends
 IK → PWM of q_d. A closed-loop tick whose effort is not finite falls back to open loop in the
 step (as on the daemon); here it also ends the run as diverged.
 

@@ -287,6 +287,11 @@ class Controller:
         st[_ED] = st[_ED0]
 
     @property
+    def commands_about_reference(self) -> bool:
+        """Whether an RC servo's command is built on α_d rather than α_meas (gains ``servo_command``)."""
+        return self.gains.servo_command == "reference"
+
+    @property
     def payload_estimate_kg(self) -> float:
         """pb-sismc-ap's payload mass estimate m̂ (0 for the other controllers)."""
         return float(self._state[_MHAT, 0])
@@ -352,9 +357,10 @@ def make_controller(kind: str, platform: Platform, gains: Gains | ControllerGain
     return Controller(kind, platform, cg, rate_hz)
 
 
-def servo_command_angles(platform: Platform, q_meas: np.ndarray, effort: np.ndarray) -> np.ndarray:
-    """α_cmd = α_meas + τ/k_servo: an RC servo's position command that yields torque τ (docs/control.md)."""
-    return np.asarray(q_meas, dtype=float) + np.asarray(effort, dtype=float) / platform.servo.stiffness_nm_per_rad
+def servo_command_angles(platform: Platform, base_angles: np.ndarray, effort: np.ndarray) -> np.ndarray:
+    """α_cmd = α_base + τ/k_servo: an RC servo's position command that yields torque τ at α_base
+    (docs/control.md, "Servo command"). α_base is α_meas, or α_d with ``servo_command = "reference"``."""
+    return np.asarray(base_angles, dtype=float) + np.asarray(effort, dtype=float) / platform.servo.stiffness_nm_per_rad
 
 
 def control_law_reference(

@@ -34,6 +34,7 @@ import numpy as np
 GAIN_VECTORS = ("kp", "kd", "ki", "pd_kp", "pd_kd", "k1", "k2", "k3", "st_alpha", "st_gamma")
 CONTROLLER_SECTIONS = ("pb-sismc", "pb-sismc-ap", "pb-ismc", "pid-ct", "pd+", "open-loop")
 #: scalar gains besides velocity_filter_hz (pb-sismc-ap), with their defaults
+SERVO_COMMANDS = ("measured", "reference")  # the angle an RC servo's command is built on
 SCALAR_GAINS = ("adapt_rate", "payload_max_kg", "predict_ticks")
 _SCALAR_DEFAULTS = {"adapt_rate": 0.0, "payload_max_kg": 0.0, "predict_ticks": 1.0}
 THESIS_SET = "thesis"
@@ -66,6 +67,9 @@ class ControllerGains:
     adapt_rate: float = 0.0  # γ_m of the payload-mass update m̂⁺ = m̂ + dt γ_m yᵀσ, kg²/(W·s)
     payload_max_kg: float = 0.0  # projection bound: m̂ ∈ [0, payload_max_kg]
     predict_ticks: float = 1.0  # prediction horizon of the delay compensation, ticks (0 = none)
+    # RC servos: the angle the effort is added to, α_cmd = α_base + τ/k (docs/control.md,
+    # "Servo command"): "measured" (α_meas) or "reference" (α_d: the servo keeps its own stiffness)
+    servo_command: str = "measured"
 
     def packed(self) -> np.ndarray:
         """(10, 6) array in :data:`GAIN_VECTORS` order, for the compiled step."""
@@ -85,6 +89,8 @@ class ControllerGains:
                 out[k] = float(getattr(self, k))
         if self.pd_force_units:
             out["pd_units"] = "force"
+        if self.servo_command != "measured":
+            out["servo_command"] = self.servo_command
         return out
 
 
@@ -175,6 +181,10 @@ def controller_gains_from_mapping(where: str, table: Any) -> ControllerGains:
             if key == "predict_ticks" and value > 4:
                 raise GainsError(f"{where}.predict_ticks: must lie in [0, 4], got {value!r}")
             kwargs[key] = float(value)
+        elif key == "servo_command":
+            if value not in SERVO_COMMANDS:
+                raise GainsError(f"{where}.servo_command: must be 'measured' or 'reference', got {value!r}")
+            kwargs[key] = value
         elif key == "pd_units":
             if value not in ("acceleration", "force"):
                 raise GainsError(f"{where}.pd_units: must be 'acceleration' or 'force', got {value!r}")

@@ -12,8 +12,9 @@ happens here, once:
    falls back to open loop *for this tick* and is reported in :attr:`StepOutput.fault`; what
    follows is the caller's policy (the daemon stays on open loop, a simulation ends the run as
    diverged);
-3. on a position servo, the effort becomes a commanded angle α_cmd = α_meas + τ/k_servo
-   (docs/control.md, "Driving a position servo"); open loop commands the reference angles;
+3. on a position servo, the effort becomes a commanded angle α_cmd = α_base + τ/k_servo, α_base
+   = α_d or α_meas by the gains key servo_command (docs/control.md, "Servo command");
+   open loop commands the reference angles;
 4. the commanded angles become pulses by eq. 2.51 (clamped and quantised,
    :class:`stewart_rt.core.kernels.CompiledPulses`).
 
@@ -54,7 +55,7 @@ def update_kernel(
     q_meas, have_meas, closed_loop, want_pulses,
     mode, consts, consts_unit, gains, vel_hz, pd_force, limit, adapt, st,
     fb_mode, fb_consts, fb_consts_unit, fb_gains, fb_vel_hz, fb_pd_force, fb_limit, fb_adapt, fb_st,
-    stiffness, p_home, p_pw0, p_gain, p_min, p_max, p_res,
+    stiffness, about_ref, p_home, p_pw0, p_gain, p_min, p_max, p_res,
     dt, r_q, r_qd, r_qdd, r_pose, r_rate, r_jx, r_jxd, effort, angles, pulses, clamped,
 ):  # fmt: skip  # pragma: no cover - compiled; held to ControlStep.update by tests/test_step.py
     """Reference → controller (or open-loop fallback) → servo command → eq. 2.51 pulses, in place.
@@ -92,7 +93,8 @@ def update_kernel(
         flags |= UPDATE_CLOSED
     if want_pulses:
         for i in range(6):
-            angles[i] = q_meas[i] + effort[i] / stiffness if closed else r_q[i]
+            base_angle = r_q[i] if about_ref else q_meas[i]
+            angles[i] = base_angle + effort[i] / stiffness if closed else r_q[i]
         pulses_kernel(angles, p_home, p_pw0, p_gain, p_min, p_max, p_res, pulses, clamped)
         flags |= UPDATE_PULSES
     return flags
@@ -191,7 +193,11 @@ class ControlStep:
         out.closed_loop = closed
         out.controller = ctl
         if want_pulses and self.pulses is not None:
-            angles = servo_command_angles(self.platform, q_meas, effort) if closed and q_meas is not None else ref.q
+            if closed and q_meas is not None:
+                base = ref.q if self.controller.commands_about_reference else q_meas
+                angles = servo_command_angles(self.platform, base, effort)
+            else:
+                angles = ref.q
             out.pulse_widths_us, out.clamped = self.pulses(angles)
         else:
             out.pulse_widths_us, out.clamped = None, self._no_clamp
@@ -226,7 +232,7 @@ class ControlStep:
             qm, q_meas is not None, closed, wants,
             *self.controller.kernel_arguments(),
             *self._fb_args,
-            self._stiffness, *self._calibration,
+            self._stiffness, self.controller.commands_about_reference, *self._calibration,
             float(dt), *self._ref_arrays, self._effort, self._angles, self._pulses, self._clamped,
         )  # fmt: skip
         ref = self._refs[1 if flags & 0x3F == 0 else 0]
