@@ -106,7 +106,8 @@ def test_rotary_sets_state_their_verified_ranges(factor):
     rate = 500.0 * factor
     g = load_gains(None, rotary, rate)
     assert g.verified_at(rate)
-    assert g.name == {0.5: "rotary-100hz", 1.0: "rotary-500hz", 2.0: "rotary-500hz"}[factor]
+    assert g.name == "rotary-500hz"  # robustness holds probe-contact's target at ×0.5 … ×2 (docs/control.md)
     if factor == 0.5:
-        with pytest.raises(GainsError, match="verified only at 500–1000 Hz"):
-            load_gains("rotary-500hz", rotary, rate)
+        assert load_gains(None, rotary, 200.0).name == "rotary-100hz"
+        with pytest.raises(GainsError, match="verified only at 250–1000 Hz"):
+            load_gains("rotary-500hz", rotary, 200.0)

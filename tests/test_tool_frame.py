@@ -80,9 +80,13 @@ class TruthRecordingSim(SimDriver):
         super().__init__(*args, **kwargs)
         self.true_poses: list[np.ndarray] = []
 
+    on_write = None  # called with the count of writes so far (a test's hook into the run)
+
     def _write(self, pulse_widths_us, efforts):
         super()._write(pulse_widths_us, efforts)
         self.true_poses.append(np.array(self.plant.state().pose))
+        if self.on_write is not None:
+            self.on_write(len(self.true_poses))
 
 
 def test_a_ten_degree_pivot_in_the_simulator_moves_the_tip_less_than_a_tenth_of_a_millimetre():
@@ -112,6 +116,39 @@ def test_a_ten_degree_pivot_in_the_simulator_moves_the_tip_less_than_a_tenth_of_
     true_tip = np.array([tip_position(d.platform, p, d.tool) for p in driver.true_poses[: len(desired)]])
     assert np.max(np.linalg.norm(true_tip - home_tip, axis=1)) < 1e-4  # and so does the plant
     assert summary.setpoints_accepted == 1
+
+
+def test_with_ten_bit_pots_the_default_set_pivots_the_tip_within_half_a_millimetre():
+    # Realistic pots (sim_plant.realistic_sensors: 10 bits, 1 ms latency) and the daemon's own
+    # one-tick delay. One count on one servo moves the tip 0.16-0.22 mm, so 0.1 mm is below what
+    # these sensors resolve (docs/control.md, "Servo command"). The servo command built on α_meas
+    # fed the pot noise into the command: 1.9 mm; built on α_d (the shipped default): 0.43 mm.
+    from sim_plant import Plant, realistic_sensors
+
+    cfg = with_overrides(load_config(None), bus={"enabled": False}, loop={"realtime": False, "rate_hz": 500.0})
+    clock = SimulatedClock()
+    plant = Plant(cfg.platform, seed=3, physics_dt=1 / 2000, pulse_period_s=cfg.backend.servo_pulse_period_s,
+                  sensors=realistic_sensors(cfg.platform))  # fmt: skip
+    driver = TruthRecordingSim(cfg.backend, cfg.platform, 500.0, clock=clock, plant=plant)
+    d = Daemon(cfg, driver=driver, clock=clock)
+    settle = 500  # ticks at home before the pivot: the tip's start is where the settled platform holds it
+    accepted = []
+
+    def pivot_once_settled(writes: int) -> None:
+        if writes == settle:
+            pivot = Setpoint(
+                seq=1, stamp_ns=d.clock.wall_ns(), pose=[0, 0, 0, float(np.radians(10.0)), 0, 0], kind="pivot"
+            )
+            accepted.append(d.submit_setpoint(pivot))
+
+    driver.on_write = pivot_once_settled
+    d.run(duration_s=4.0)
+    true_tip = np.array([tip_position(d.platform, p, d.tool) for p in driver.true_poses[: 4 * 500]])
+    moved = np.linalg.norm(true_tip[settle:] - true_tip[settle - 1], axis=1)
+    assert d.control.controller.commands_about_reference
+    assert np.max(np.array(driver.true_poses)[:, 3]) > np.radians(9.5)  # the probe really turned
+    assert 0 < np.max(moved) < 5e-4
+    assert accepted == [True]
 
 
 def test_a_tool_frame_setpoint_moves_the_tip_not_the_platform_origin():
