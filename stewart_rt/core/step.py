@@ -148,6 +148,7 @@ class ControlStep:
         self._q_meas = np.zeros(6)
         self._targets = (np.zeros(6), np.zeros(6), np.zeros(6))  # one kernel signature, whatever the caller passes
         self._stiffness = float(platform.servo.stiffness_nm_per_rad) if platform.is_rotary else 1.0
+        self._about_ref = controller.commands_about_reference  # read once: gains do not change per tick
         if pulses is not None:
             self._calibration = pulses.calibration
         else:  # unused: no pulses on force legs
@@ -194,7 +195,7 @@ class ControlStep:
         out.controller = ctl
         if want_pulses and self.pulses is not None:
             if closed and q_meas is not None:
-                base = ref.q if self.controller.commands_about_reference else q_meas
+                base = ref.q if self._about_ref else q_meas
                 angles = servo_command_angles(self.platform, base, effort)
             else:
                 angles = ref.q
@@ -232,7 +233,7 @@ class ControlStep:
             qm, q_meas is not None, closed, wants,
             *self.controller.kernel_arguments(),
             *self._fb_args,
-            self._stiffness, self.controller.commands_about_reference, *self._calibration,
+            self._stiffness, self._about_ref, *self._calibration,
             float(dt), *self._ref_arrays, self._effort, self._angles, self._pulses, self._clamped,
         )  # fmt: skip
         ref = self._refs[1 if flags & 0x3F == 0 else 0]
