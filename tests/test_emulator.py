@@ -259,7 +259,10 @@ def test_limp_servos_let_the_platform_sag_to_rest_and_pulses_lift_it_back(rotary
                 break
             time.sleep(1.0 / RATE_HZ)
         assert emulator.stats["plant_envelope_errors"] >= 1
-        assert np.all(fb.actuator_positions < home - 0.1)  # every arm dropped
+        # The collapse twists the platform in yaw, one way or the other with the tick timing, so an
+        # arm may end above home as well as below: what holds is that it fell and every pot saw it.
+        assert emulator.plant.state().pose[2] < -0.02
+        assert np.all(np.abs(fb.actuator_positions - home) > 0.1)
         fb = run_ticks(
             drv, drv.home_pulses_us, 300, until=lambda fb: np.max(np.abs(fb.actuator_positions - home)) < 0.01
         )
