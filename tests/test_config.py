@@ -73,3 +73,33 @@ def test_defaults_and_cli_overrides():
     assert cfg2.loop.rate_hz == 1000.0 and cfg2.backend.kind == "sim"
     with pytest.raises(ConfigError, match=r"loop\.rate_hz"):
         with_overrides(cfg, loop={"rate_hz": 0.0})
+
+
+def test_closed_loop_on_an_rc_servo_board_is_held_to_the_frame_its_gains_were_verified_at():
+    from stewart_rt.cli.common import CliError
+    from stewart_rt.cli.run import check_gains
+    from stewart_rt.service.daemon import Daemon
+
+    cfg = load_config(None)
+    assert cfg.closed_loop_servo_frame_s == 0.003  # the simulator's digital servos
+    maestro = with_overrides(cfg, backend={"kind": "maestro", "port": "/dev/null"})
+    assert maestro.closed_loop_servo_frame_s == 0.020  # the board's factory period
+    assert with_overrides(maestro, backend={"pulse_period_s": 0.005}).closed_loop_servo_frame_s == 0.005
+    assert with_overrides(maestro, controller={"kind": "open-loop"}).closed_loop_servo_frame_s is None
+    assert with_overrides(cfg, backend={"kind": "dynamixel", "port": "/dev/null"}).closed_loop_servo_frame_s is None
+    # 500 Hz on a factory Maestro: no shipped set holds a 20 ms frame at that rate, so it is refused
+    # before anything opens the port, in one line that says what to change
+    with pytest.raises(CliError, match="verified at 500 Hz with a 20 ms servo frame"):
+        check_gains(maestro)
+    with pytest.raises(Exception, match="verified at 500 Hz with a 20 ms servo frame"):
+        Daemon(maestro)
+    assert check_gains(with_overrides(maestro, loop={"rate_hz": 100.0})) == []
+    # the shipped Maestro config: the factory period at 200 Hz, where rotary-200hz is verified
+    from pathlib import Path
+
+    from stewart_rt.config.gains_files import load_gains
+
+    shipped = load_config(Path(__file__).parents[1] / "deploy" / "maestro.toml")
+    assert shipped.closed_loop_servo_frame_s == 0.020 and shipped.loop.rate_hz == 200.0
+    frame = shipped.closed_loop_servo_frame_s
+    assert load_gains(None, shipped.platform, shipped.loop.rate_hz, frame).name == "rotary-200hz"

@@ -241,7 +241,9 @@ def test_sigterm_parks_and_exits_zero():
     ("args", "needle"),
     [
         (["--rate", "-5"], "loop.rate_hz"),
-        (["--backend", "maestro"], "port"),
+        (["--backend", "maestro", "--rate", "100"], "port"),
+        # a factory Maestro's 20 ms frame at 500 Hz: no shipped set is verified there
+        (["--backend", "maestro", "--port", "/dev/null"], "verified at 500 Hz with a 20 ms servo frame"),
         (["--config", "/nonexistent.toml"], "no such file"),
     ],
 )

@@ -75,17 +75,18 @@ def run_in_thread(daemon, duration_s):
     return th, out
 
 
-#: The closed-loop claim below holds at a 3 ms pulse period (a Mini Maestro at 333 Hz), the servo
-#: frame the shipped rotary gains were tuned with. At the factory 20 ms the same run measured a
-#: 9.9 mm maximum error over an 18.6 mm motion (0.52 mm at 3 ms): see docs/drivers.md.
-TUNED_PERIOD_S = 0.003
+#: The Maestro's factory pulse period, the servo frame rotary-100hz was tuned with. Through this
+#: emulator the run below measured 0.48 mm over an 18.7 mm motion (0.31 mm at a 3 ms period); the
+#: set it replaced, tuned with a 3 ms frame, gave 9.9 mm here (docs/drivers.md).
+FACTORY_PERIOD_S = 0.020
 
 
 def test_tracks_a_trajectory_in_closed_loop_on_pot_feedback(tmp_path):
     link = str(tmp_path / "maestro")
-    with EmulatorProcess(link, "--board", "mini12", "--pulse-period", str(TUNED_PERIOD_S)):
+    with EmulatorProcess(link, "--board", "mini12", "--pulse-period", str(FACTORY_PERIOD_S)):
         cfg = maestro_config(link, controller={"trajectory": "fig-2.12"})
-        cfg = with_overrides(cfg, backend={"board": "mini12", "pulse_period_s": TUNED_PERIOD_S})
+        cfg = with_overrides(cfg, backend={"board": "mini12"})
+        assert cfg.closed_loop_servo_frame_s == FACTORY_PERIOD_S  # backend.pulse_period_s unset: the factory's
         d = Daemon(cfg)
         reader = d.ring.reader(from_start=True)
         th, out = run_in_thread(d, 6.0)

@@ -39,3 +39,28 @@ def test_gain_margin_is_the_contiguous_range_around_one():
     assert gain_margins(rows) == {"kp": [0.8, 1.1]}
     rows[0]["meets_target"] = False
     assert gain_margins(rows) == {"kp": None}
+
+
+def test_robustness_runs_every_case_on_the_sensors_and_servo_frame_asked_for(capsys):
+    args = ["robustness", "--scenario", "probe-contact", "--controller", "pb-sismc", "--rate", "100"]
+    args += ["--duration", "1.5", "--sensors", "realistic", "--pulse-period", "0.02", "--json"]
+    assert main(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["sensors"] == "realistic" and doc["pulse_period_s"] == 0.02
+    nominal = next(c for c in doc["cases"] if c["group"] == "nominal")
+    assert nominal["meets_target"], nominal
+    from stewart_rt.analysis.robustness import build_cases
+    from stewart_rt.analysis.simulation import RunConditions
+    from stewart_rt.config.gains_files import load_gains
+    from stewart_rt.config.loader import load_preset
+
+    rotary = load_preset("rotary")
+    gains = load_gains("rotary-100hz", rotary, 100.0).for_controller("pb-sismc")
+    base = RunConditions(sensors="realistic", pulse_period_s=0.02)
+    cases = build_cases(rotary, "pb-sismc", gains, 100.0, seed=7, base_conditions=base)
+    assert {(c.conditions.sensors, c.conditions.pulse_period_s, c.conditions.seed) for c in cases} == {
+        ("realistic", 0.02, 7)
+    }
+    # the set tuned with a 3 ms frame is refused at 20 ms, in one line
+    assert main(["robustness", "--scenario", "probe-contact", "--gains", "rotary-500hz", "--pulse-period", "0.02"]) == 2
+    assert "servo frame of 2–5 ms only" in capsys.readouterr().err

@@ -28,6 +28,7 @@ SPEC_KEYS = {
     "sensors",
     "plant_variants",
     "seed",
+    "pulse_period_s",
     "engine",
 }
 

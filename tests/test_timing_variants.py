@@ -100,14 +100,92 @@ def test_a_set_is_refused_outside_the_rates_it_was_verified_at(thesis, factor):
         load_gains(None, thesis, rate)
 
 
-@pytest.mark.parametrize("factor", [0.5, 1.0, 2.0])
-def test_rotary_sets_state_their_verified_ranges(factor):
+@pytest.mark.parametrize(
+    "rate, expected",
+    [
+        (90.0, "rotary-100hz"),
+        (100.0, "rotary-100hz"),
+        (200.0, "rotary-200hz"),
+        (250.0, "rotary-200hz"),
+        (500.0, "rotary-500hz"),
+        (1000.0, "rotary-500hz"),
+    ],
+)
+def test_the_default_rotary_set_is_the_one_tuned_nearest_the_rate_among_those_verified_there(rate, expected):
     rotary = load_preset("rotary")
-    rate = 500.0 * factor
     g = load_gains(None, rotary, rate)
     assert g.verified_at(rate)
-    assert g.name == "rotary-500hz"  # robustness holds probe-contact's target at ×0.5 … ×2 (docs/control.md)
-    if factor == 0.5:
-        assert load_gains(None, rotary, 200.0).name == "rotary-100hz"
-        with pytest.raises(GainsError, match="verified only at 250–1000 Hz"):
-            load_gains("rotary-500hz", rotary, 200.0)
+    assert g.name == expected  # ranges from probe-contact's held-out table (docs/control.md)
+    with pytest.raises(GainsError, match="verified only at 250–1000 Hz"):
+        load_gains("rotary-500hz", rotary, 200.0)
+    with pytest.raises(GainsError, match="verified only at 100–300 Hz"):
+        load_gains("rotary-200hz", rotary, 500.0)
+
+
+def test_a_rotary_set_is_refused_at_a_servo_frame_it_was_not_verified_at():
+    rotary = load_preset("rotary")
+    # rotary-500hz was tuned with the sim's 3 ms frame; at a Maestro's factory 20 ms it oscillates
+    with pytest.raises(GainsError, match="servo frame of 2–5 ms only; refusing them for closed loop with a 20 ms"):
+        load_gains("rotary-500hz", rotary, 500.0, pulse_period_s=0.020)
+    with pytest.raises(GainsError, match="no shipped rotary gain set is verified at 500 Hz with a 20 ms servo frame"):
+        load_gains(None, rotary, 500.0, pulse_period_s=0.020)
+    assert load_gains(None, rotary, 100.0, pulse_period_s=0.020).name == "rotary-100hz"
+    assert load_gains(None, rotary, 500.0, pulse_period_s=0.003).name == "rotary-500hz"
+    assert load_gains("rotary-500hz", rotary, 500.0).name == "rotary-500hz"  # no frame given: no frame check
+    # a prismatic platform has no servo frame: the argument is ignored
+    assert load_gains(None, load_preset("thesis"), 1000.0, pulse_period_s=0.020).name == "thesis-1000hz"
+
+
+def test_a_frame_claim_round_trips_and_a_bad_one_is_refused(tmp_path):
+    from stewart_rt.config.gains_files import read_gains_file, write_gains_file
+    from stewart_rt.core.gains import gains_from_mapping
+
+    g = load_gains("rotary-100hz", load_preset("rotary"), 100.0)
+    write_gains_file(tmp_path / "g.toml", g, ["copy"])
+    assert read_gains_file(tmp_path / "g.toml").verified_pulse_period_s == g.verified_pulse_period_s == (0.003, 0.02)
+    base = {"name": "x", "preset": "rotary", "rate_hz": 100.0}
+    for bad in ([0.02, 0.003], [0.0, 0.02], [0.003], "20 ms"):
+        with pytest.raises(GainsError, match="verified_pulse_period_s: expected"):
+            gains_from_mapping(base | {"verified_pulse_period_s": bad})
+    with pytest.raises(GainsError, match="states no servo frame it was verified at"):
+        gains_from_mapping(base).check_pulse_period(0.02)
+
+
+def _probe_contact_pose_error(gains, controller, rate, frame):
+    """Max pose error after 1 s on probe-contact, held-out conditions: 10-bit pots, seed 7, payload COM 5 cm high."""
+    rotary = load_preset("rotary")
+    sc = make_scenario("probe-contact")
+    cond = RunConditions(
+        actuation_delay_s=1 / rate,
+        sensors="realistic",
+        seed=7,
+        plant_variants=("payload-com-high",),
+        pulse_period_s=frame,
+    )
+    refs = precompute_references(rotary, make_trajectory(sc.trajectory, rotary), rate, 3.0)
+    ctl = make_controller(controller, rotary, gains, rate)
+    r = run_closed_loop(
+        rotary, cond.make_plant(sc, rotary), ctl, refs, rate, actuation_delay_s=1 / rate, engine="compiled"
+    )
+    assert not r.diverged, r.reason
+    m = r.metrics_json()["max_pose_error_after_1s"]
+    return m["position_m"], m["rotation_rad"]
+
+
+@pytest.mark.parametrize(
+    "name, rate, frame",
+    [
+        ("rotary-100hz", 100.0, 0.003),
+        ("rotary-100hz", 100.0, 0.020),
+        ("rotary-200hz", 200.0, 0.003),
+        ("rotary-200hz", 200.0, 0.020),
+        ("rotary-200hz", 300.0, 0.010),
+    ],
+)
+def test_the_wired_board_sets_on_10_bit_pots_beat_open_loop_at_any_servo_frame(name, rate, frame):
+    rotary = load_preset("rotary")
+    gains = load_gains(name, rotary, rate, pulse_period_s=frame)
+    pos, rot = _probe_contact_pose_error(gains, "pb-sismc", rate, frame)
+    pos_ol, rot_ol = _probe_contact_pose_error(gains, "open-loop", rate, frame)
+    # measured (held out): 0.36–0.90 mm and 0.20–0.29° against open loop's 0.94–1.0 mm and 1.5°
+    assert pos < pos_ol and rot < 0.25 * rot_ol

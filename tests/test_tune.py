@@ -78,3 +78,18 @@ def test_robust_tune_scores_a_worst_case_ensemble_and_records_a_held_out_validat
     with pytest.raises(GainsError, match="verified only at 900–1100 Hz"):
         load_gains(str(out), load_preset("thesis"), 2000.0)
     assert "Held out (never seen by the tuner)" in out.read_text()
+
+
+def test_a_rotary_tune_records_the_servo_frame_it_ran_and_the_daemon_holds_the_set_to_it(capsys, tmp_path):
+    out = tmp_path / "maestro.toml"
+    base = ["tune", "--scenario", "probe-contact", "--controller", "pid-ct", "--rate", "100", "--duration", "0.5"]
+    args = [*base, "--ensemble", "single", "--pulse-period", "0.02", "--swarm", "2", "--iterations", "1"]
+    assert main([*args, "--jobs", "1", "--gains", "rotary-100hz", "--out", str(out), "--no-progress"]) == 0
+    rotary = load_preset("rotary")
+    gains = load_gains(str(out), rotary, 100.0, pulse_period_s=0.02)
+    assert gains.verified_pulse_period_s == (0.02, 0.02)
+    with pytest.raises(GainsError, match="servo frame of 20 ms only; refusing them for closed loop with a 3 ms"):
+        load_gains(str(out), rotary, 100.0, pulse_period_s=0.003)
+    # the robust ensemble runs the servo model's own frame, so it does not take one
+    assert main([*base, "--pulse-period", "0.02", "--out", str(out)]) == 2
+    assert "--pulse-period: the robust ensemble" in capsys.readouterr().err

@@ -75,10 +75,17 @@ class Case:
 
 
 def build_cases(
-    platform: Platform, controller: str, gains: ControllerGains, rate_hz: float, seed: int = 0
+    platform: Platform,
+    controller: str,
+    gains: ControllerGains,
+    rate_hz: float,
+    seed: int = 0,
+    base_conditions: RunConditions | None = None,
 ) -> list[Case]:
+    """The sweep; every case is ``base_conditions`` (sensors, servo frame; default: the scenario's
+    sensors) with the one-tick delay at its rate and its one change."""
     tick = 1.0 / rate_hz
-    base = RunConditions(actuation_delay_s=tick, seed=seed)
+    base = replace(base_conditions or RunConditions(), actuation_delay_s=tick, seed=seed)
     cases = [Case("nominal", "", 1.0, gains, rate_hz, base)]
     names = [d.name for d in search_space(controller, platform)] if controller != "open-loop" else []
     for name in names:
@@ -196,10 +203,11 @@ def run_robustness(
     duration_s: float = 4.0,
     seed: int = 0,
     jobs: int | None = None,
+    base_conditions: RunConditions | None = None,
 ) -> dict:
     """All cases of :func:`build_cases`, in ``jobs`` threads (default: all cores). Returns the JSON document."""
     global _JOB
-    cases = build_cases(platform, controller, gains, rate_hz, seed)
+    cases = build_cases(platform, controller, gains, rate_hz, seed, base_conditions)
     traj = make_trajectory(scenario.trajectory, platform)
     refs = {r: precompute_references(platform, traj, r, duration_s) for r in sorted({c.rate_hz for c in cases})}
     _JOB = _Job(platform, scenario, controller, duration_s, cases, refs)
@@ -219,7 +227,8 @@ def run_robustness(
         "rate_hz": rate_hz,
         "duration_s": duration_s,
         "timing": "one-tick actuation delay unless the case says otherwise",
-        "sensors": "scenario",
+        "sensors": (base_conditions or RunConditions()).sensors,
+        "pulse_period_s": (base_conditions or RunConditions()).servo_frame_s(platform),
         "target_m": [float(x) for x in target_m(scenario.name)],
         "cases": results,
         "gain_margins": gain_margins(results),
@@ -236,7 +245,9 @@ def robustness_table(doc: dict) -> str:
     """Markdown: one row per case, then the gain margins."""
     lines = [
         f"robustness of {doc['controller']} on {doc['scenario']} at {doc['rate_hz']:g} Hz, {doc['duration_s']:g} s, "
-        f"{doc['timing']}; target per leg {', '.join(_fmt(x) for x in doc['target_m'])} m",
+        f"{doc['timing']}, sensors {doc.get('sensors', 'scenario')}"
+        + (f", {doc['pulse_period_s'] * 1e3:g} ms servo frame" if doc.get("pulse_period_s") else "")
+        + f"; target per leg {', '.join(_fmt(x) for x in doc['target_m'])} m",
         "",
         "| case | worst leg m | worst/target | meets target | diverged |",
         "|---|---|---|---|---|",

@@ -104,7 +104,9 @@ class RunConditions:
     ``actuation_delay_s``: command computed at t_k acts from t_k + delay (0 = ideal timing);
     ``measurement_latency_s`` adds to the sensors' latency; ``sensors`` is "scenario" or
     "realistic" (sim_plant.realistic_sensors); ``position_noise_std`` overrides the position noise
-    rms (actuator units); ``plant_variants`` are :data:`sim_plant.scenarios.PLANT_VARIANTS` names.
+    rms (actuator units); ``plant_variants`` are :data:`sim_plant.scenarios.PLANT_VARIANTS` names;
+    ``pulse_period_s`` is the RC-servo pulse frame of a rotary plant (unset: the servo model's own,
+    3 ms; a Maestro's factory period is 20 ms).
     """
 
     actuation_delay_s: float = 0.0
@@ -113,8 +115,11 @@ class RunConditions:
     position_noise_std: float | None = None
     plant_variants: tuple[str, ...] = ()
     seed: int = 0
+    pulse_period_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.pulse_period_s is not None and not (math.isfinite(self.pulse_period_s) and self.pulse_period_s > 0):
+            raise ValueError(f"pulse period: must be a positive number of seconds, got {self.pulse_period_s!r}")
         if self.sensors not in ("scenario", "realistic"):
             raise ValueError(f"sensors: must be 'scenario' or 'realistic', got {self.sensors!r}")
         for name in ("actuation_delay_s", "measurement_latency_s"):
@@ -138,9 +143,20 @@ class RunConditions:
             cfg = replace(cfg, position_noise_std=self.position_noise_std)
         return cfg
 
+    def servo_frame_s(self, platform: Platform) -> float | None:
+        """The RC-servo frame the plant will have: ``pulse_period_s``, or the servo model's (rotary only)."""
+        if not platform.is_rotary:
+            return None
+        return self.pulse_period_s if self.pulse_period_s is not None else platform.servo.update_period_s
+
     def make_plant(self, scenario, platform: Platform):
+        options = {}
+        if self.pulse_period_s is not None:
+            if not platform.is_rotary:
+                raise ValueError("pulse period: only a rotary (RC servo) platform has one")
+            options["pulse_period_s"] = self.pulse_period_s
         return scenario.make_plant(
-            platform, seed=self.seed, sensors=self.sensor_config(platform), variants=self.plant_variants
+            platform, seed=self.seed, sensors=self.sensor_config(platform), variants=self.plant_variants, **options
         )
 
     def describe(self, platform: Platform) -> dict:
@@ -158,6 +174,7 @@ class RunConditions:
             },
             "plant_variants": list(self.plant_variants),
             "seed": self.seed,
+            "pulse_period_s": self.pulse_period_s,
         }
 
     def label(self) -> str:
@@ -166,7 +183,10 @@ class RunConditions:
         if self.measurement_latency_s:
             timing += f" + latency {self.measurement_latency_s * 1e3:.3g} ms"
         sens = self.sensors + (f", noise {self.position_noise_std:.3g}" if self.position_noise_std is not None else "")
-        return f"{timing}; sensors {sens}; plant {'+'.join(self.plant_variants) or 'as scenario'}"
+        plant = "+".join(self.plant_variants) or "as scenario"
+        if self.pulse_period_s is not None:
+            plant += f", {self.pulse_period_s * 1e3:.3g} ms servo frame"
+        return f"{timing}; sensors {sens}; plant {plant}"
 
 
 class ScenarioError(ValueError):

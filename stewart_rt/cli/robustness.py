@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from stewart_rt.analysis.simulation import ScenarioError, default_rate_hz, load_scenario
+from stewart_rt.analysis.simulation import RunConditions, ScenarioError, default_rate_hz, load_scenario
 from stewart_rt.cli.common import CliError, plots_folder, print_json
 from stewart_rt.config.gains_files import load_gains
 from stewart_rt.core.controllers import FEEDBACK_CONTROLLERS
@@ -24,6 +24,19 @@ def register(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="plant noise seed (default 0)")
     p.add_argument(
         "--jobs", type=int, default=None, help="worker threads over the compiled runner (default: all cores)"
+    )
+    p.add_argument(
+        "--sensors",
+        choices=("scenario", "realistic"),
+        default="scenario",
+        help="the scenario's sensors or sim_plant.realistic_sensors in every case (default scenario)",
+    )
+    p.add_argument(
+        "--pulse-period",
+        type=float,
+        default=None,
+        metavar="S",
+        help="rotary only: the RC-servo pulse frame in every case (default the servo model's 0.003)",
     )
     p.add_argument("--plots", default=None, metavar="DIR", help="write <scenario>_<controller>_robustness.png here")
     p.add_argument("--json", action="store_true", help="print the JSON document (every case, legs, margins)")
@@ -46,8 +59,10 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise CliError(f"--jobs: must be ≥ 1, got {args.jobs}")
     try:
-        gains = load_gains(args.gains, platform, rate).for_controller(args.controller)
-    except GainsError as exc:
+        base = RunConditions(sensors=args.sensors, pulse_period_s=args.pulse_period)
+        gains = load_gains(args.gains, platform, rate, pulse_period_s=base.servo_frame_s(platform))
+        gains = gains.for_controller(args.controller)
+    except (GainsError, ValueError) as exc:
         raise CliError(str(exc)) from None
     out = plots_folder(args.plots) if args.plots else None
     doc = run_robustness(
@@ -59,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         seed=args.seed,
         jobs=args.jobs,
+        base_conditions=base,
     )
     doc["gains"] = args.gains or "shipped default"
     if out is not None:

@@ -136,7 +136,7 @@ def check_gains(cfg) -> list[str]:
 
     rate = cfg.loop.rate_hz
     try:
-        gains = load_gains(cfg.controller.gains, cfg.platform, rate)
+        gains = load_gains(cfg.controller.gains, cfg.platform, rate, cfg.closed_loop_servo_frame_s)
     except GainsError as exc:
         raise CliError(str(exc)) from None
     if gains.preset and gains.preset != cfg.platform.name:

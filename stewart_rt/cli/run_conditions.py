@@ -51,6 +51,13 @@ def add_run_condition_args(p: argparse.ArgumentParser, *, sensors_both: bool = F
         metavar="NAME[,NAME...]",
         help=f"model errors in the plant only: {', '.join(PLANT_VARIANTS)} (comma-separated to combine)",
     )
+    g.add_argument(
+        "--pulse-period",
+        type=float,
+        default=None,
+        metavar="S",
+        help="rotary only: the RC-servo pulse frame, s (default the servo model's 0.003; a Maestro ships at 0.020)",
+    )
 
 
 def run_conditions_from_args(args: argparse.Namespace, rate_hz: float, sensors: str | None = None) -> RunConditions:
@@ -68,6 +75,7 @@ def run_conditions_from_args(args: argparse.Namespace, rate_hz: float, sensors: 
             position_noise_std=noise,
             plant_variants=tuple(v for v in args.plant_variant.split(",") if v.strip()),
             seed=args.seed,
+            pulse_period_s=args.pulse_period,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None

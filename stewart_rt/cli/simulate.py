@@ -98,8 +98,11 @@ def run(args: argparse.Namespace) -> int:
     for k in kinds:
         if k not in CONTROLLERS:
             raise CliError(f"--controller: unknown {k!r} (expected {', '.join(CONTROLLERS)} or all)")
+    conditions = run_conditions_from_args(args, rate)
+    # closed loop is held to the servo frame its gains were verified at, as the daemon is
+    frame = conditions.servo_frame_s(platform) if any(k != "open-loop" for k in kinds) else None
     try:
-        gains = load_gains(args.gains, platform, rate)
+        gains = load_gains(args.gains, platform, rate, pulse_period_s=frame)
         controllers = [make_controller(k, platform, gains, rate) for k in kinds]
     except GainsError as exc:
         raise CliError(str(exc)) from None
@@ -110,7 +113,6 @@ def run(args: argparse.Namespace) -> int:
     if bad is not None:
         raise CliError(f"trajectory {scenario.trajectory!r} is unreachable at t = {bad / rate:.3f} s")
 
-    conditions = run_conditions_from_args(args, rate)
     results = []
     try:
         for ctl in controllers:

@@ -106,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
 
     if args.ensemble == "robust":
+        if args.pulse_period is not None:
+            raise CliError("--pulse-period: the robust ensemble runs the servo model's frame; use --ensemble single")
         return _run_robust(args, platform, scenarios, kinds, start, rate, duration, out)
     kinds_sensors = ["scenario", "realistic"] if args.sensors == "both" else [args.sensors]
     sensor_sets = {k: run_conditions_from_args(args, rate, sensors=k) for k in kinds_sensors}
@@ -167,7 +169,15 @@ def run(args: argparse.Namespace) -> int:
                 f"({result.evaluations} runs, {result.wall_s:.1f} s)",
                 file=sys.stderr,
             )
-    gains = Gains(out.stem, platform.name, rate, gains.controllers, 0.0)
+    frame = next(iter(sensor_sets.values())).servo_frame_s(platform)
+    gains = Gains(
+        out.stem,
+        platform.name,
+        rate,
+        gains.controllers,
+        0.0,
+        verified_pulse_period_s=None if frame is None else (frame, frame),
+    )
     header = [
         f"Tuned by PSO (eq. 3.67–3.69) on {scenario_label}, {rate:g} Hz, {duration:g} s, cost {args.cost.upper()},"
         f" weights {args.weights}, swarm {args.swarm}, {args.iterations} iterations, seed {args.seed},"
@@ -197,7 +207,13 @@ def _run_robust(args, platform, scenarios, kinds, start, rate, duration, out) ->
     train = training_ensemble(scenarios, rate, seed=args.seed)
     held_out = validation_ensemble(scenarios, rate, seed=args.seed + 1)
     gains = Gains(
-        out.stem, platform.name, rate, dict(start.controllers), 0.0, verified_rate_hz=(0.9 * rate, 1.1 * rate)
+        out.stem,
+        platform.name,
+        rate,
+        dict(start.controllers),
+        0.0,
+        verified_rate_hz=(0.9 * rate, 1.1 * rate),
+        verified_pulse_period_s=(platform.servo.update_period_s,) * 2 if platform.is_rotary else None,
     )
     summary = []
     validation: dict = {}

@@ -5,6 +5,7 @@ The values and their checks live in :mod:`stewart_rt.core.gains`; this module on
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import replace
 from importlib import resources
@@ -46,16 +47,18 @@ def _parse(text: str, where: str) -> Gains:
     return replace(g, source=header)
 
 
-#: the shipped set each preset family defaults to when several are verified at the loop rate
+#: the shipped set each preset family prefers when two verified at the loop rate were tuned equally near it
 _PREFERRED = {"thesis": "thesis-1000hz", "rotary": "rotary-500hz"}
 
 
-def default_set_name(platform: Platform, rate_hz: float) -> str:
-    """The shipped set for the platform (by preset name, else by actuator kind) verified at rate_hz.
+def default_set_name(platform: Platform, rate_hz: float, pulse_period_s: float | None = None) -> str:
+    """The shipped set for the platform (by preset name, else by actuator kind) verified at rate_hz
+    (and, given, at the RC-servo frame ``pulse_period_s``).
 
-    Each shipped set states the loop rates it was verified at (``verified_rate_hz``); a rate no
-    set covers is refused with the ranges there are (discrete-time gains tuned at one rate are
-    not, in general, stable at another — higher or lower; docs/control.md).
+    Each shipped set states the loop rates it was verified at (``verified_rate_hz``), a rotary one
+    also its servo frames (``verified_pulse_period_s``); a rate or frame no set covers is refused
+    with the ranges there are (discrete-time gains tuned at one rate are not, in general, stable at
+    another — higher or lower; docs/control.md).
     """
     family = platform.name if platform.name in ("thesis", "rotary") else ("rotary" if platform.is_rotary else "thesis")
     sets = {n: _parse(p.read_text(), f"{n}.toml") for n, p in shipped_sets().items() if n.startswith(f"{family}-")}
@@ -64,23 +67,41 @@ def default_set_name(platform: Platform, rate_hz: float) -> str:
     if not sets:
         raise GainsError(f"no shipped gain set for platform {platform.name!r}")
     fits = [n for n, g in sets.items() if g.verified_at(rate_hz)]
+    if pulse_period_s is not None:
+        fits = [n for n in fits if sets[n].verified_at_pulse_period(pulse_period_s)]
     if not fits:
-        ranges = ", ".join(f"{n} {g.verified_range[0]:g}–{g.verified_range[1]:g} Hz" for n, g in sorted(sets.items()))
+
+        def span(g: Gains) -> str:
+            text = f"{g.verified_range[0]:g}–{g.verified_range[1]:g} Hz"
+            if pulse_period_s is not None and g.verified_pulse_period_s is not None:
+                lo, hi = g.verified_pulse_period_s
+                text += f" with a {lo * 1e3:g}" + ("" if lo == hi else f"–{hi * 1e3:g}") + " ms servo frame"
+            return text
+
+        at = f"{rate_hz:g} Hz" + (f" with a {pulse_period_s * 1e3:g} ms servo frame" if pulse_period_s else "")
+        ranges = ", ".join(f"{n} {span(g)}" for n, g in sorted(sets.items()))
+        frame = f" --pulse-period {pulse_period_s:g}" if pulse_period_s else ""
         raise GainsError(
-            f"no shipped {family} gain set is verified at {rate_hz:g} Hz ({ranges}); "
-            f"tune one: stewart-rt tune --rate {rate_hz:g} ..."
+            f"no shipped {family} gain set is verified at {at} ({ranges}); "
+            f"tune one: stewart-rt tune --rate {rate_hz:g}{frame} ..."
         )
+    # the set tuned nearest the loop rate (ratio), the family's preferred set on a tie
     preferred = _PREFERRED.get(family)
-    return preferred if preferred in fits else max(fits, key=lambda n: sets[n].rate_hz)
+    return min(fits, key=lambda n: (abs(math.log(sets[n].rate_hz / rate_hz)), n != preferred))
 
 
-def load_gains(spec: str | Path | None, platform: Platform, rate_hz: float) -> Gains:
+def load_gains(
+    spec: str | Path | None, platform: Platform, rate_hz: float, pulse_period_s: float | None = None
+) -> Gains:
     """A gain set: ``None`` (the shipped default for this platform and rate), a shipped name, or a file.
 
+    ``pulse_period_s``: the RC-servo frame closed loop will run with on a rotary platform; given,
+    the default is picked among the sets verified at it, and any set not verified at it is refused.
     Raises :class:`GainsError` for a missing set, a bad file, or the thesis set below 50 kHz.
     """
+    frame = pulse_period_s if platform.is_rotary else None
     if spec is None:
-        name = default_set_name(platform, rate_hz)
+        name = default_set_name(platform, rate_hz, frame)
         gains = _parse(shipped_sets()[name].read_text(), f"{name}.toml")
     elif str(spec) in shipped_sets():
         gains = _parse(shipped_sets()[str(spec)].read_text(), f"{spec}.toml")
@@ -91,6 +112,8 @@ def load_gains(spec: str | Path | None, platform: Platform, rate_hz: float) -> G
             f"gains: {str(spec)!r} is neither a file nor a shipped set ({', '.join(sorted(shipped_sets()))})"
         )
     gains.check_rate(rate_hz)
+    if frame is not None:
+        gains.check_pulse_period(frame)
     return gains
 
 
@@ -104,6 +127,8 @@ def write_gains_file(path: str | Path, gains: Gains, header_lines: list[str]) ->
     }
     if gains.verified_rate_hz is not None:
         doc["verified_rate_hz"] = [float(x) for x in gains.verified_rate_hz]
+    if gains.verified_pulse_period_s is not None:
+        doc["verified_pulse_period_s"] = [float(x) for x in gains.verified_pulse_period_s]
     if gains.validation:
         doc["validation"] = gains.validation
     for ctl in CONTROLLER_SECTIONS:

@@ -223,6 +223,15 @@ class Config:
     source: str | None = None  # the file it came from, if any
     raw: Mapping[str, Any] = field(default_factory=dict)  # the parsed TOML, for logs and queries
 
+    @property
+    def closed_loop_servo_frame_s(self) -> float | None:
+        """The RC-servo frame closed loop runs with (the gains must be verified at it), or None:
+        a prismatic platform, a board without RC pulses (Dynamixel), or the open-loop controller."""
+        rc_board = self.backend.kind in DEFAULT_PULSE_PERIOD_S
+        if not (self.platform.is_rotary and rc_board) or self.controller.kind == "open-loop":
+            return None
+        return self.backend.servo_pulse_period_s
+
 
 def _coerce(where: str, tp: Any, value: Any) -> Any:
     """Check and convert one TOML value against a dataclass field type."""

@@ -7,6 +7,7 @@ A gains TOML holds top-level metadata and one table per controller::
     rate_hz = 1000.0           # the loop rate it was tuned at
     min_rate_hz = 0.0          # refuse below this rate (the thesis set: 50 kHz)
     verified_rate_hz = [1000.0, 1000.0]  # the loop rates it was checked at; refused outside
+    verified_pulse_period_s = [0.003, 0.020]  # rotary sets: the RC-servo frames it was checked at
     [pb-sismc]
     kp = 3.0e4                 # a number, or a list of 6 (one per leg)
     ...
@@ -108,6 +109,9 @@ class Gains:
     verified_rate_hz: tuple[float, float] | None = None
     #: what the tuner recorded: training and held-out validation figures (free-form table)
     validation: dict = field(default_factory=dict)
+    #: (lo, hi) RC-servo pulse periods (s) a rotary set was verified at; None: no claim (refused
+    #: for closed loop on an RC-servo board, whose frame changes what the loop can hold)
+    verified_pulse_period_s: tuple[float, float] | None = None
 
     @property
     def verified_range(self) -> tuple[float, float]:
@@ -116,6 +120,30 @@ class Gains:
     def verified_at(self, rate_hz: float) -> bool:
         lo, hi = self.verified_range
         return lo * (1 - RATE_TOLERANCE) <= rate_hz <= hi * (1 + RATE_TOLERANCE)
+
+    def verified_at_pulse_period(self, pulse_period_s: float) -> bool:
+        if self.verified_pulse_period_s is None:
+            return False
+        lo, hi = self.verified_pulse_period_s
+        return lo * (1 - RATE_TOLERANCE) <= pulse_period_s <= hi * (1 + RATE_TOLERANCE)
+
+    def check_pulse_period(self, pulse_period_s: float) -> None:
+        """Refuse a rotary set at an RC-servo frame it was not verified at (docs/control.md, "Servo
+        frame"): a servo takes one command a frame, so a set tuned with a 3 ms frame can oscillate
+        with the Maestro's factory 20 ms."""
+        if self.verified_at_pulse_period(pulse_period_s):
+            return
+        if self.verified_pulse_period_s is None:
+            claim = "states no servo frame it was verified at"
+        else:
+            lo, hi = self.verified_pulse_period_s
+            frames = f"{lo * 1e3:g} ms" if lo == hi else f"{lo * 1e3:g}–{hi * 1e3:g} ms"
+            claim = f"was verified with a servo frame of {frames} only"
+        raise GainsError(
+            f"gains {self.name!r} {claim}; refusing them for closed loop with a {pulse_period_s * 1e3:g} ms "
+            f"pulse period (set backend.pulse_period_s to a verified frame, or tune a set: "
+            f"stewart-rt tune --pulse-period {pulse_period_s:g} ...)"
+        )
 
     def for_controller(self, controller: str) -> ControllerGains:
         if controller == "open-loop":
@@ -193,7 +221,7 @@ def controller_gains_from_mapping(where: str, table: Any) -> ControllerGains:
 
 
 def gains_from_mapping(data: dict[str, Any], where: str = "gains") -> Gains:
-    meta = {"name", "preset", "rate_hz", "min_rate_hz", "verified_rate_hz", "validation"}
+    meta = {"name", "preset", "rate_hz", "min_rate_hz", "verified_rate_hz", "verified_pulse_period_s", "validation"}
     controllers: dict[str, ControllerGains] = {}
     for key, value in data.items():
         if key in meta:
@@ -223,6 +251,16 @@ def gains_from_mapping(data: dict[str, Any], where: str = "gains") -> Gains:
         ):
             raise GainsError(f"{where}.verified_rate_hz: expected [lo, hi] with 0 < lo ≤ hi Hz, got {verified!r}")
         verified = (float(verified[0]), float(verified[1]))
+    frames = data.get("verified_pulse_period_s")
+    if frames is not None:
+        if (
+            not isinstance(frames, list)
+            or len(frames) != 2
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) and x > 0 for x in frames)
+            or frames[0] > frames[1]
+        ):
+            raise GainsError(f"{where}.verified_pulse_period_s: expected [lo, hi] with 0 < lo ≤ hi s, got {frames!r}")
+        frames = (float(frames[0]), float(frames[1]))
     validation = data.get("validation", {})
     if not isinstance(validation, dict):
         raise GainsError(f"{where}.validation: expected a table")
@@ -234,4 +272,5 @@ def gains_from_mapping(data: dict[str, Any], where: str = "gains") -> Gains:
         float(min_rate),
         verified_rate_hz=verified,
         validation=validation,
+        verified_pulse_period_s=frames,
     )

@@ -154,7 +154,7 @@ class Daemon:
         self.tool = config.tool
         self._desired_pose = np.zeros(6)  # last tick's shaped pose: where a pivot starts from
 
-        self.gains = load_gains(config.controller.gains, p, self.rate_hz)
+        self.gains = load_gains(config.controller.gains, p, self.rate_hz, config.closed_loop_servo_frame_s)
         self.controller_kind = config.controller.kind
         self.controller = make_controller(self.controller_kind, p, self.gains, self.rate_hz)
         self.control = make_control_step(p, self.controller)
