@@ -184,7 +184,10 @@ class Plant:
         self._pack_kernel_arrays(actuator_disturbance, external_wrench)
 
         self._rng = np.random.default_rng(self.seed)
-        self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state)
+        # calibration offsets belong to the sensors, not to a run: their own stream, kept over resets
+        std = self.sensor_config.position_offset_std
+        self._sensor_offsets = np.random.default_rng([self.seed, 0x0FF5E7]).normal(0.0, std, 6) if std > 0 else None
+        self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state, self._sensor_offsets)
         self._mode = MODE_LIMP
         # State and command, packed for the kernel: y, efforts, targets (rad), pending pulses (µs), frame.
         self._io = np.zeros(kernel.IO_SIZE)
@@ -301,7 +304,7 @@ class Plant:
         self._update_payload()
         self._y[:] = state_from_pose(self.platform, pose, twist)
         self._rng = np.random.default_rng(self.seed)
-        self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state)
+        self._sensors = SensorModel(self.sensor_config, self._rng, self._pose_of_state, self._sensor_offsets)
         self._frame[0] = 0.0
         self._describe_now(check_only=True)
         holding = self.static_efforts()

@@ -29,6 +29,10 @@ class SensorConfig:
     pose_noise_std_m: float = 0.0
     pose_noise_std_rad: float = 0.0
     pose_latency_s: float = 0.0
+    #: tracker poses a second (a new one when a 1/rate frame starts); 0 = one with every reading
+    pose_rate_hz: float = 0.0
+    #: a constant calibration error per actuator, drawn once per plant seed (rms, actuator units)
+    position_offset_std: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -38,6 +42,8 @@ class SensorConfig:
             "pose_noise_std_m",
             "pose_noise_std_rad",
             "pose_latency_s",
+            "pose_rate_hz",
+            "position_offset_std",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -81,7 +87,8 @@ class Measurement:
 
     time_s: float
     actuator_positions: np.ndarray  # (6,)
-    pose: np.ndarray | None  # (6,) relative to home, or None without a pose tracker
+    pose: np.ndarray | None  # (6,) relative to home; None without a tracker or between its frames
+    pose_time_s: float | None = None  # the instant ``pose`` shows (about time_s − pose latency)
 
 
 class SensorModel:
@@ -90,14 +97,17 @@ class SensorModel:
     ``pose_of_state`` turns a stored plant state vector into a pose, only when a tracker reads it.
     """
 
-    def __init__(self, config: SensorConfig, rng: np.random.Generator, pose_of_state):
+    def __init__(self, config: SensorConfig, rng: np.random.Generator, pose_of_state, offsets=None):
         self.config = config
         self.rng = rng
         self.pose_of_state = pose_of_state
+        self.offsets = np.zeros(6) if offsets is None else np.asarray(offsets, dtype=float)
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self._next_pose_s = -math.inf
 
     def clear(self) -> None:
         self._history.clear()
+        self._next_pose_s = -math.inf
 
     def record(self, time_s: float, positions: np.ndarray, state: np.ndarray) -> None:
         self._history.append((time_s, positions.copy(), state.copy()))
@@ -106,14 +116,15 @@ class SensorModel:
         while len(self._history) > 1 and self._history[1][0] <= time_s - keep + 1e-12:
             self._history.popleft()
 
-    def _delayed(self, now: float, latency: float) -> tuple[np.ndarray, np.ndarray]:
+    def _delayed(self, now: float, latency: float) -> tuple[float, np.ndarray, np.ndarray]:
+        """The newest recorded (time, positions, state) at least ``latency`` old."""
         sample = self._history[0]
         for entry in self._history:
             if entry[0] <= now - latency + 1e-12:
                 sample = entry
             else:
                 break
-        return sample[1], sample[2]
+        return sample
 
     @staticmethod
     def _quantise(x: np.ndarray, step: float) -> np.ndarray:
@@ -121,17 +132,20 @@ class SensorModel:
 
     def measure(self, now: float) -> Measurement:
         cfg = self.config
-        positions, _ = self._delayed(now, cfg.latency_s)
+        _, positions, _ = self._delayed(now, cfg.latency_s)
         positions = positions.copy()
         if cfg.position_noise_std > 0:
             positions = positions + self.rng.normal(0.0, cfg.position_noise_std, 6)
-        positions = self._quantise(positions, cfg.position_resolution)
-        pose = None
-        if cfg.pose_tracker:
-            _, state = self._delayed(now, cfg.pose_latency_s)
+        # a calibration error shifts the converted reading, after the sensor's own steps
+        positions = self._quantise(positions, cfg.position_resolution) + self.offsets
+        pose, seen = None, None
+        if cfg.pose_tracker and now >= self._next_pose_s - 1e-12:
+            if cfg.pose_rate_hz > 0:  # the tracker's own frame clock, from t = 0
+                self._next_pose_s = (math.floor(now * cfg.pose_rate_hz + 1e-9) + 1) / cfg.pose_rate_hz
+            seen, _, state = self._delayed(now, cfg.pose_latency_s)
             pose = self.pose_of_state(state)
             if cfg.pose_noise_std_m > 0:
                 pose[:3] += self.rng.normal(0.0, cfg.pose_noise_std_m, 3)
             if cfg.pose_noise_std_rad > 0:
                 pose[3:] += self.rng.normal(0.0, cfg.pose_noise_std_rad, 3)
-        return Measurement(time_s=now, actuator_positions=positions, pose=pose)
+        return Measurement(time_s=now, actuator_positions=positions, pose=pose, pose_time_s=seen)

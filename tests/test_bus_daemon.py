@@ -217,3 +217,63 @@ def test_a_tracker_closes_the_loop_and_its_silence_opens_it(tmp_path):
         daemon.request_stop()
         runner.join(timeout=30)
         daemon.stop_threads()
+
+
+def test_tracker_poses_correct_miscalibrated_pots_on_the_running_daemon():
+    """Pots that read 5 mrad off (rms, per servo) hold the platform off its target; a tracker on
+    ``state/pose_measured`` pulls the readings onto the truth (core.estimation.TrackerFusion)."""
+    from drivers.sim import SimDriver
+    from sim_plant import Plant
+    from sim_plant.sensors import SensorConfig
+    from stewart_rt.config.loader import load_config, with_overrides
+    from stewart_rt.service.daemon import Daemon
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = with_overrides(
+        load_config(None), loop={"rate_hz": 200.0, "realtime": False}, bus={"name": "fused", "listen": endpoint}
+    )
+    plant = Plant(cfg.platform, seed=3, pulse_period_s=0.003, sensors=SensorConfig(position_offset_std=5e-3))
+    driver = SimDriver(cfg.backend, cfg.platform, cfg.loop.rate_hz, plant=plant)
+    daemon = Daemon(cfg, driver=driver)
+    assert daemon.fusion is not None and "corrected by tracker poses" in daemon.feedback
+    daemon.start_threads(bus=True)
+    runner = threading.Thread(target=daemon.run, kwargs={"duration_s": 60.0}, daemon=True)
+    runner.start()
+    session = open_client_session(connect=[endpoint])
+    tracking = threading.Event()
+
+    def settled_error() -> tuple[float, float]:
+        time.sleep(3.0)  # six correction times of 0.5 s
+        pose = driver.plant.state().pose  # the target is home
+        return float(np.linalg.norm(pose[:3])), float(np.linalg.norm(pose[3:]))
+
+    try:
+        watcher = Watcher(session, "fused")
+        assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].closed_loop, timeout_s=30)
+        pos_pots, rot_pots = settled_error()
+        pub = session.declare_publisher(Keys("fused").pose_measured, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_until(lambda: pub.matching_status.matching)
+
+        def track() -> None:  # an optical tracker at about 120 Hz, stamping each pose when it saw it
+            while tracking.is_set():
+                stamp, pose = time.time_ns(), driver.plant.state().pose
+                pub.put(encode(PoseMeasured(stamp_ns=stamp, pose=[float(v) for v in pose], source="tracker")))
+                time.sleep(1 / 120)
+
+        tracking.set()
+        tracker = threading.Thread(target=track, daemon=True)
+        tracker.start()
+        pos_fused, rot_fused = settled_error()
+        print(
+            f"pots alone {pos_pots * 1e3:.3f} mm {np.degrees(rot_pots):.3f}°; "
+            f"with the tracker {pos_fused * 1e3:.3f} mm {np.degrees(rot_fused):.3f}°"
+        )
+        assert rot_pots > 2e-3  # the offsets really tilt the platform (> 0.11°)
+        assert rot_fused < 0.3 * rot_pots and pos_fused < max(0.5 * pos_pots, 2e-5)
+        assert daemon.fusion.poses_used > 100
+    finally:
+        tracking.clear()
+        session.close()
+        daemon.request_stop()
+        runner.join(timeout=30)
+        daemon.stop_threads()

@@ -52,6 +52,8 @@ def test_per_servo_calibration(tmp_path):
         ("[safety]\nenvelope_min = [0, 0, 0]\n", "safety.envelope_min"),
         ("[bogus]\nx = 1\n", "bogus"),
         ("[controller]\nkind = 3\n", "controller.kind"),
+        ("[controller]\ntracker_correction_s = -1.0\n", "controller.tracker_correction_s"),
+        ("[controller]\ntracker_correction_s = nan\n", "controller.tracker_correction_s"),
     ],
 )
 def test_errors_name_the_key(tmp_path, text, key):

@@ -259,3 +259,12 @@ def test_open_loop_without_feedback_says_so():
         r.thread.join(timeout=30)
     assert not r.summary.closed_loop and r.summary.controller == "open-loop"
     _ = dataclasses.asdict(r.summary)
+
+
+def test_tracker_fusion_runs_with_a_bus_and_board_readings_and_is_off_at_zero():
+    from stewart_rt.service.daemon import Daemon
+
+    cfg = with_overrides(load_config(None), loop={"realtime": False})
+    assert cfg.bus.enabled and Daemon(cfg).fusion is not None  # poses may arrive on state/pose_measured
+    assert Daemon(with_overrides(cfg, controller={"tracker_correction_s": 0.0})).fusion is None
+    assert Daemon(with_overrides(cfg, bus={"enabled": False})).fusion is None  # no tracker can reach it

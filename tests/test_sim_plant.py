@@ -284,9 +284,29 @@ def test_encoder_noise_quantisation_and_latency(thesis):
     np.testing.assert_allclose(poses[:, :3].std(axis=0), 1e-4, rtol=0.2)
 
 
+def test_a_tracker_sends_a_pose_a_frame_stamped_with_what_it_saw_and_offsets_belong_to_the_plant(thesis):
+    cfg = SensorConfig(pose_tracker=True, pose_rate_hz=100.0, pose_latency_s=0.005, position_offset_std=1e-3)
+    plant = Plant(thesis, seed=4, sensors=cfg)
+    plant.reset(np.zeros(6))
+    seen = []
+    for _ in range(50):  # 50 ms at 1 kHz: five tracker frames
+        m = plant.measure()
+        if m.pose is not None:
+            seen.append((m.time_s, m.pose_time_s))
+        plant.step(1e-3)
+    assert [round(t, 6) for t, _ in seen] == [0.0, 0.01, 0.02, 0.03, 0.04]
+    assert [round(s, 6) for _, s in seen] == [0.0, 0.005, 0.015, 0.025, 0.035]  # its latency old
+    offsets = plant.measure().actuator_positions - plant.state().actuator_positions
+    assert np.all(offsets != 0) and np.std(offsets) < 5e-3
+    plant.reset(np.zeros(6))  # a calibration error survives a reset; another seed has another
+    np.testing.assert_allclose(plant.measure().actuator_positions - plant.state().actuator_positions, offsets)
+    other = Plant(thesis, seed=5, sensors=cfg)
+    assert not np.allclose(other.measure().actuator_positions - other.state().actuator_positions, offsets)
+
+
 def test_measurements_never_carry_velocities(thesis):
     m = Plant(thesis).measure()
-    assert set(vars(m)) == {"time_s", "actuator_positions", "pose"}
+    assert set(vars(m)) == {"time_s", "actuator_positions", "pose", "pose_time_s"}  # no rates
 
 
 # ---------------------------------------------------------------------------- envelope and bad input

@@ -29,6 +29,8 @@ SPEC_KEYS = {
     "plant_variants",
     "seed",
     "pulse_period_s",
+    "position_offset_std",
+    "tracker",
     "engine",
 }
 
@@ -99,3 +101,18 @@ def test_plots_are_written(capsys, tmp_path):
     ]
     assert all((tmp_path / "figs" / n).stat().st_size > 10_000 for n in names)
     assert np.all([f"wrote {tmp_path}" in line for line in capsys.readouterr().out.splitlines()[-5:]])
+
+
+def test_a_tracker_corrects_miscalibrated_pots_in_the_simulator_as_on_the_daemon(capsys):
+    base = ["--scenario", "probe-contact", "--rate", "200", "--duration", "3", "--sensors", "realistic"]
+    base += ["--seed", "7", "--position-offset", "0.005"]  # pots 5 mrad off, rms; a held-out seed
+    off = simulate_json(capsys, *base)
+    fused = simulate_json(capsys, *base, "--tracker", "120,0.01,1e-4,8.7e-4")  # the tracker
+    assert fused["engine"] == "python" and fused["tracker"]["rate_hz"] == 120.0  # the Python loop has it
+    assert fused["position_offset_std"] == 0.005
+    e_off, e_fused = off["max_pose_error_after_1s"], fused["max_pose_error_after_1s"]
+    # measured: 0.50 mm / 0.52° with the offsets, 0.30 mm / 0.20° with the tracker (0.36 / 0.22 without offsets)
+    assert e_fused["rotation_rad"] < 0.5 * e_off["rotation_rad"]
+    assert e_fused["position_m"] < 0.8 * e_off["position_m"]
+    assert main(["tune", "--scenario", "probe-contact", "--tracker", "120,0.01,1e-4,8.7e-4", "--out", "x.toml"]) == 2
+    assert "tune runs the compiled loop" in capsys.readouterr().err

@@ -174,6 +174,12 @@ def prepare_case(
             "engine 'compiled': the plant's disturbances are Python callables (numpy engine); "
             "use MatchedSinusoid / AxialForce (sim_plant.disturbances) or engine='python'"
         )
+    sensors = plant.sensor_config
+    if sensors.pose_rate_hz > 0 or sensors.position_offset_std > 0:
+        raise ValueError(
+            "engine 'compiled': a tracker at its own rate and sensor calibration offsets are modelled "
+            "by the Python loop only; use engine='python'"
+        )
     table = as_reference_table(references)
     dt = 1.0 / rate_hz
     plant.reset(table.pose[0])

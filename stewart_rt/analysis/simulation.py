@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -41,6 +41,7 @@ from sim_plant.scenarios import SCENARIOS, make_scenario, parse_plant_variants
 from stewart_rt.analysis import compiled_runner as cr
 from stewart_rt.analysis import metrics
 from stewart_rt.core.controllers import Controller
+from stewart_rt.core.estimation import DEFAULT_TRACKER_CORRECTION_S, TrackerFusion
 from stewart_rt.core.geometry import Platform
 from stewart_rt.core.kinematics import rotation_matrix
 from stewart_rt.core.reference import Reference, reference_from_pose
@@ -98,6 +99,43 @@ def parse_delay(spec: str | float | None, rate_hz: float, what: str = "--actuati
 
 
 @dataclass(frozen=True)
+class TrackerSpec:
+    """An external pose tracker in the sim (sim_plant's pose sensor) and the fusion that uses it.
+
+    ``rate_hz`` poses a second, each ``latency_s`` old when it arrives, with Gaussian noise
+    ``noise_m`` / ``noise_rad`` rms per axis; ``correction_s`` is
+    :class:`~stewart_rt.core.estimation.TrackerFusion`'s time constant.
+    """
+
+    rate_hz: float
+    latency_s: float
+    noise_m: float
+    noise_rad: float
+    correction_s: float = DEFAULT_TRACKER_CORRECTION_S
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"tracker rate: must be a positive number of Hz, got {self.rate_hz!r}")
+        for name in ("latency_s", "noise_m", "noise_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"tracker {name}: must be a finite number ≥ 0, got {v!r}")
+        if not (math.isfinite(self.correction_s) and self.correction_s > 0):
+            raise ValueError(f"tracker correction: must be a positive number of seconds, got {self.correction_s!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> TrackerSpec:
+        """``HZ,LATENCY_S,NOISE_M,NOISE_RAD[,CORRECTION_S]``, e.g. ``120,0.01,1e-4,8.7e-4``."""
+        try:
+            values = [float(x) for x in text.split(",")]
+        except ValueError:
+            values = []
+        if len(values) not in (4, 5):
+            raise ValueError(f"--tracker: expected HZ,LATENCY_S,NOISE_M,NOISE_RAD[,CORRECTION_S], got {text!r}")
+        return cls(*values)
+
+
+@dataclass(frozen=True)
 class RunConditions:
     """How a run is timed and what the plant and sensors are, beyond the scenario itself.
 
@@ -116,8 +154,14 @@ class RunConditions:
     plant_variants: tuple[str, ...] = ()
     seed: int = 0
     pulse_period_s: float | None = None
+    tracker: TrackerSpec | None = None
+    position_offset_std: float | None = None
 
     def __post_init__(self) -> None:
+        if self.position_offset_std is not None and not (
+            math.isfinite(self.position_offset_std) and self.position_offset_std >= 0
+        ):
+            raise ValueError(f"position offset: must be a finite number ≥ 0, got {self.position_offset_std!r}")
         if self.pulse_period_s is not None and not (math.isfinite(self.pulse_period_s) and self.pulse_period_s > 0):
             raise ValueError(f"pulse period: must be a positive number of seconds, got {self.pulse_period_s!r}")
         if self.sensors not in ("scenario", "realistic"):
@@ -141,7 +185,37 @@ class RunConditions:
         cfg = replace(base, latency_s=base.latency_s + self.measurement_latency_s)
         if self.position_noise_std is not None:
             cfg = replace(cfg, position_noise_std=self.position_noise_std)
+        if self.position_offset_std is not None:
+            cfg = replace(cfg, position_offset_std=self.position_offset_std)
+        if self.tracker is not None:
+            t = self.tracker
+            cfg = replace(
+                cfg,
+                pose_tracker=True,
+                pose_rate_hz=t.rate_hz,
+                pose_latency_s=t.latency_s,
+                pose_noise_std_m=t.noise_m,
+                pose_noise_std_rad=t.noise_rad,
+            )
         return cfg
+
+    @property
+    def needs_python_loop(self) -> bool:
+        """A tracker or sensor calibration offsets: only the Python loop models them."""
+        return self.tracker is not None or bool(self.position_offset_std)
+
+    def make_fusion(self, platform: Platform, rate_hz: float) -> TrackerFusion | None:
+        """The daemon's tracker fusion for a run with a tracker, else None."""
+        if self.tracker is None:
+            return None
+        history = max(0.25, 4 * self.tracker.latency_s)
+        return TrackerFusion(
+            platform,
+            self.tracker.correction_s,
+            history_s=history,
+            capacity=math.ceil(history * rate_hz) + 4,
+            sensor_latency_s=self.sensor_config(platform).latency_s,
+        )
 
     def servo_frame_s(self, platform: Platform) -> float | None:
         """The RC-servo frame the plant will have: ``pulse_period_s``, or the servo model's (rotary only)."""
@@ -175,6 +249,8 @@ class RunConditions:
             "plant_variants": list(self.plant_variants),
             "seed": self.seed,
             "pulse_period_s": self.pulse_period_s,
+            "position_offset_std": cfg.position_offset_std,
+            "tracker": None if self.tracker is None else asdict(self.tracker),
         }
 
     def label(self) -> str:
@@ -186,6 +262,10 @@ class RunConditions:
         plant = "+".join(self.plant_variants) or "as scenario"
         if self.pulse_period_s is not None:
             plant += f", {self.pulse_period_s * 1e3:.3g} ms servo frame"
+        if self.position_offset_std:
+            sens += f", offsets {self.position_offset_std:.3g}"
+        if self.tracker is not None:
+            sens += f", tracker {self.tracker.rate_hz:g} Hz"
         return f"{timing}; sensors {sens}; plant {plant}"
 
 
@@ -327,6 +407,7 @@ def run_closed_loop(
     record: bool = True,
     actuation_delay_s: float = 0.0,
     engine: str = "python",
+    tracker_fusion: TrackerFusion | None = None,
 ) -> RunResult:
     """Run ``controller`` against ``plant`` (already built) over the precomputed references.
 
@@ -337,11 +418,14 @@ def run_closed_loop(
     first command lands the plant holds its reset command (the holding efforts or pulses).
     ``engine`` is "python" (this loop, the readable reference) or "compiled" (the same loop as one
     numba kernel, :mod:`stewart_rt.analysis.compiled_runner`; ``references`` may then also be its
-    ReferenceTable).
+    ReferenceTable). ``tracker_fusion``: the plant's tracker poses correct its actuator readings
+    as on the daemon (Python loop only).
     """
     if not (math.isfinite(actuation_delay_s) and actuation_delay_s >= 0):
         raise ValueError(f"actuation_delay_s: must be a finite number ≥ 0, got {actuation_delay_s!r}")
     if engine == "compiled":
+        if tracker_fusion is not None:
+            raise ValueError("tracker fusion: runs in the Python loop only; use engine='python'")
         return _run_compiled(
             platform, plant, controller, references, rate_hz, scenario, cost, cost_limit, record, actuation_delay_s
         )
@@ -368,6 +452,8 @@ def run_closed_loop(
     plant.reset(ref0.pose)
     meas = plant.measure()
     step.reset(meas.actuator_positions, ref0)
+    if tracker_fusion is not None:
+        tracker_fusion.reset()
     diverged, reason, aborted = False, "", False
     running = 0.0
     last = -1
@@ -394,7 +480,10 @@ def run_closed_loop(
         if k == rows - 1:
             break
         # read
-        q_meas = plant.measure().actuator_positions
+        meas = plant.measure()
+        q_meas = meas.actuator_positions
+        if tracker_fusion is not None:
+            q_meas = tracker_fusion.update(q_meas, meas.time_s, meas.pose, meas.pose_time_s)
         # update
         out = step.update(ref, q_meas, dt, closed_loop=closed_loop)
         if out.fault is not None:

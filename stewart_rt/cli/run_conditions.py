@@ -11,7 +11,7 @@ import argparse
 import math
 
 from sim_plant.scenarios import PLANT_VARIANTS
-from stewart_rt.analysis.simulation import DEFAULT_ACTUATION_DELAY, RunConditions, parse_delay
+from stewart_rt.analysis.simulation import DEFAULT_ACTUATION_DELAY, RunConditions, TrackerSpec, parse_delay
 from stewart_rt.cli.common import CliError
 
 
@@ -52,6 +52,20 @@ def add_run_condition_args(p: argparse.ArgumentParser, *, sensors_both: bool = F
         help=f"model errors in the plant only: {', '.join(PLANT_VARIANTS)} (comma-separated to combine)",
     )
     g.add_argument(
+        "--position-offset",
+        type=float,
+        default=None,
+        metavar="STD",
+        help="a constant calibration error per actuator sensor, rms, m or rad (drawn per --seed)",
+    )
+    g.add_argument(
+        "--tracker",
+        default=None,
+        metavar="HZ,LATENCY,NOISE_M,NOISE_RAD[,CORRECTION_S]",
+        help="an external pose tracker whose poses correct the actuator readings, as on the daemon "
+        "(e.g. 120,0.01,1e-4,8.7e-4; the Python loop)",
+    )
+    g.add_argument(
         "--pulse-period",
         type=float,
         default=None,
@@ -76,6 +90,8 @@ def run_conditions_from_args(args: argparse.Namespace, rate_hz: float, sensors: 
             plant_variants=tuple(v for v in args.plant_variant.split(",") if v.strip()),
             seed=args.seed,
             pulse_period_s=args.pulse_period,
+            tracker=None if args.tracker is None else TrackerSpec.parse(args.tracker),
+            position_offset_std=args.position_offset,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None

@@ -113,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
     if bad is not None:
         raise CliError(f"trajectory {scenario.trajectory!r} is unreachable at t = {bad / rate:.3f} s")
 
+    # a tracker and sensor offsets live in the Python loop only (same results otherwise)
+    engine = "python" if conditions.needs_python_loop else args.engine
     results = []
     try:
         for ctl in controllers:
@@ -126,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
                     rate,
                     scenario=scenario.name,
                     actuation_delay_s=conditions.actuation_delay_s,
-                    engine=args.engine,
+                    engine=engine,
+                    tracker_fusion=conditions.make_fusion(platform, rate) if ctl.requires_feedback else None,
                 )
             )
     except ValueError as exc:
@@ -143,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
             paths += write_simulation_logs(results, args.log)
         except ValueError as exc:
             raise CliError(str(exc)) from None
-    docs = [r.metrics_json() | conditions.describe(platform) | {"engine": args.engine} for r in results]
+    docs = [r.metrics_json() | conditions.describe(platform) | {"engine": engine} for r in results]
     if args.json:
         print_json(docs[0] if len(docs) == 1 else docs)
     else:

@@ -105,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
     except GainsError as exc:
         raise CliError(str(exc)) from None
 
+    if args.tracker is not None or args.position_offset is not None:
+        raise CliError("--tracker and --position-offset: tune runs the compiled loop, which lacks them; use simulate")
     if args.ensemble == "robust":
         if args.pulse_period is not None:
             raise CliError("--pulse-period: the robust ensemble runs the servo model's frame; use --ensemble single")

@@ -23,6 +23,7 @@ import numpy as np
 
 from stewart_rt.config.platform_table import platform_from_mapping
 from stewart_rt.core.controllers import CONTROLLERS
+from stewart_rt.core.estimation import DEFAULT_TRACKER_CORRECTION_S
 from stewart_rt.core.geometry import GeometryError, Platform
 from stewart_rt.core.safety import SafetyConfig
 from stewart_rt.core.tool import ToolFrame
@@ -181,6 +182,9 @@ class ControllerConfig:
     kind: str = "pb-sismc"  # a name of core.controllers.CONTROLLERS
     gains: str | None = None  # a gains TOML path or a shipped set name; None = shipped default
     trajectory: str = "hold"
+    # s over which tracker poses correct the board's actuator readings (core.estimation.TrackerFusion);
+    # 0: the readings alone, a tracker closing the loop only on a board without them
+    tracker_correction_s: float = DEFAULT_TRACKER_CORRECTION_S
 
 
 @dataclass(frozen=True)
@@ -321,6 +325,10 @@ def _validate_section(obj: Any, where: str) -> None:
                     continue  # unset: the backend's default
                 if not (v > 0 and math.isfinite(v)):
                     raise ConfigError(f"{where}.{key}: must be a positive finite number, got {v!r}")
+    if isinstance(obj, ControllerConfig) and not (
+        math.isfinite(obj.tracker_correction_s) and obj.tracker_correction_s >= 0
+    ):
+        raise ConfigError(f"{where}.tracker_correction_s: must be 0 (off) or a positive number of seconds")
     if isinstance(obj, LoopConfig) and obj.rate_hz > MAX_LOOP_RATE_HZ:
         raise ConfigError(f"{where}.rate_hz: at most {MAX_LOOP_RATE_HZ:g} Hz, got {obj.rate_hz:g}")
     if isinstance(obj, LoopConfig) and obj.cpu is not None and obj.cpu < 0:

@@ -79,3 +79,116 @@ class PoseEstimator:
         self.residual = r
         self.valid = r < 1e-4
         return self.pose
+
+
+#: How long a tracker takes to pull the actuator readings onto its poses (``controller.tracker_correction_s``).
+DEFAULT_TRACKER_CORRECTION_S = 0.5
+
+
+class TrackerFusion:
+    """Actuator positions corrected by an external pose tracker (docs/control.md, "Tracker fusion").
+
+    A complementary filter in actuator space. Every tick the board's reading q_m(t) passes
+    through with a correction b: q̂(t) = q_m(t) + b. Each tracker pose X_s, taken at t_s (its
+    stamp; it arrives a latency later), maps by eq. 2.18 / 2.43 to q_s and is compared with the
+    reading that saw the same instant, kept in a short history (q_s by the compiled kernel of
+    :mod:`stewart_rt.core.reference`, so a pose costs a few µs on the loop thread):
+    b ← b + g·(q_s − q_m(t_s + sensor latency) − b), g = 1 − exp(−Δt/τ).
+
+    So the tracker fixes what the actuator sensors get wrong slowly (pot calibration offsets,
+    drift) over τ, while fast motion still comes from the sensors without the tracker's latency;
+    comparing like-timed values keeps that latency from biasing b while the platform moves.
+    Times are seconds on any one clock the caller keeps (the daemon: wall time).
+    """
+
+    def __init__(
+        self,
+        platform: Platform,
+        correction_time_s: float = DEFAULT_TRACKER_CORRECTION_S,
+        history_s: float = 0.25,
+        capacity: int = 512,
+        sensor_latency_s: float = 0.0,
+    ):
+        for name, value in (("correction_time_s", correction_time_s), ("history_s", history_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"tracker fusion {name}: must be a positive number of seconds, got {value!r}")
+        if not (math.isfinite(sensor_latency_s) and sensor_latency_s >= 0):
+            raise ValueError(f"tracker fusion sensor_latency_s: must be ≥ 0 s, got {sensor_latency_s!r}")
+        self.platform = platform
+        self._args = ReferenceGenerator(platform)._args  # eq. 2.18 / 2.43, compiled
+        self._zero = np.zeros(6)
+        self._q = np.empty(6)
+        self._scratch = (np.empty(6), np.empty(6), np.empty((6, 6)), np.empty((6, 6)))
+        self.correction_time_s = float(correction_time_s)
+        self.history_s = float(history_s)
+        self.sensor_latency_s = float(sensor_latency_s)
+        self.correction = np.zeros(6)
+        self._times = np.full(capacity, -np.inf)  # a ring of (time, reading), oldest overwritten
+        self._readings = np.zeros((capacity, 6))
+        self._head = 0
+        self._count = 0
+        self._last_stamp_s = -math.inf
+        self.poses_used = 0
+        self.poses_refused = 0
+
+    def reset(self) -> None:
+        """Forget the history and the correction (a new run, or the board came back)."""
+        self.correction[:] = 0.0
+        self._times[:] = -np.inf
+        self._count = 0
+        self._last_stamp_s = -math.inf
+
+    def update(
+        self, q_measured: np.ndarray, t_s: float, pose: np.ndarray | None = None, pose_stamp_s: float | None = None
+    ) -> np.ndarray:
+        """One tick: keep the reading taken at ``t_s``, correct by the tracker pose taken at
+        ``pose_stamp_s`` if one is given (the same pose again is skipped), and return the
+        corrected reading (a new array)."""
+        i = self._head
+        self._times[i] = t_s
+        self._readings[i] = q_measured
+        self._head = (i + 1) % self._times.size
+        self._count = min(self._count + 1, self._times.size)
+        if pose is not None and pose_stamp_s is not None and pose_stamp_s != self._last_stamp_s:
+            self.add_tracker_pose(pose, pose_stamp_s)
+        return q_measured + self.correction
+
+    def _reading_at(self, t_s: float) -> np.ndarray | None:
+        """The reading at ``t_s``, interpolated between the two around it; None outside the history."""
+        size, newest = self._times.size, (self._head - 1) % self._times.size
+        if self._count == 0:
+            return None
+        if t_s >= self._times[newest]:
+            return self._readings[newest].copy()  # at or after the newest reading: hold it
+        if t_s < self._times[newest] - self.history_s:
+            return None
+        newer = newest
+        for back in range(1, self._count):  # newest first: a tracker's latency is a few ticks
+            older = (newest - back) % size
+            t_old = self._times[older]
+            if t_old <= t_s:
+                span = self._times[newer] - t_old
+                w = 0.0 if span <= 0 else (t_s - t_old) / span
+                return (1 - w) * self._readings[older] + w * self._readings[newer]
+            newer = older
+        return None
+
+    def add_tracker_pose(self, pose: np.ndarray, stamp_s: float) -> bool:
+        """Correct by one tracker pose taken at ``stamp_s``. False (and counted) when it cannot
+        be used: not newer than the last, older than the history, non-finite or unreachable."""
+        if not (math.isfinite(stamp_s) and stamp_s > self._last_stamp_s) or not np.all(np.isfinite(pose)):
+            self.poses_refused += 1
+            return False
+        seen = self._reading_at(stamp_s + self.sensor_latency_s)
+        x = np.ascontiguousarray(pose, dtype=np.float64)
+        unreachable = reference_kernel(x, self._zero, self._zero, *self._args, self._q, *self._scratch)
+        q_tracked = self._q
+        if seen is None or unreachable != 0 or not np.all(np.isfinite(q_tracked)):
+            self.poses_refused += 1
+            return False
+        dt = stamp_s - self._last_stamp_s if math.isfinite(self._last_stamp_s) else self.correction_time_s
+        gain = 1.0 - math.exp(-dt / self.correction_time_s)
+        self.correction += gain * (q_tracked - seen - self.correction)
+        self._last_stamp_s = stamp_s
+        self.poses_used += 1
+        return True

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import platform as host_platform
 import signal
@@ -34,7 +35,7 @@ from stewart_rt.config.gains_files import load_gains
 from stewart_rt.config.loader import Config, to_plain
 from stewart_rt.core import kinematics as kin
 from stewart_rt.core.controllers import make_controller
-from stewart_rt.core.estimation import PoseEstimator
+from stewart_rt.core.estimation import PoseEstimator, TrackerFusion
 from stewart_rt.core.kinematics import absolute_position
 from stewart_rt.core.pwm import PulseMapper
 from stewart_rt.core.reference import Reference, ReferenceGenerator
@@ -150,6 +151,7 @@ class Daemon:
         )
         self.references = ReferenceGenerator(p)
         self.estimator = PoseEstimator(p)
+        self.fusion: TrackerFusion | None = None  # made once the driver says it measures positions
         self._measured_pose = np.full(6, np.nan)
         self.tool = config.tool
         self._desired_pose = np.zeros(6)  # last tick's shaped pose: where a pivot starts from
@@ -165,8 +167,17 @@ class Daemon:
         caps = driver.capabilities
         self._board_feedback = caps.measures_positions
         self._pulses = caps.accepts_pulses and p.is_rotary
+        correction_s = config.controller.tracker_correction_s
+        if self._board_feedback and config.bus.enabled and correction_s > 0:
+            # tracker poses on state/pose_measured correct the board's readings over correction_s
+            history_s = config.bus.pose_feedback_max_age_s
+            self.fusion = TrackerFusion(
+                p, correction_s, history_s=history_s, capacity=math.ceil(history_s * self.rate_hz) + 4
+            )
         if self._board_feedback:
             self.feedback = f"{driver.kind}: measured actuator positions"
+            if self.fusion is not None:
+                self.feedback += f", corrected by tracker poses over {correction_s:g} s when they arrive"
         elif config.bus.enabled:
             self.feedback = "none yet: closed loop arms when a tracker pose arrives on state/pose_measured"
         else:
@@ -320,7 +331,12 @@ class Daemon:
     # ------------------------------------------------------------------ the tick
     def _measured_q(self, fb: Any, now_ns: int) -> np.ndarray | None:
         if fb is not None and fb.actuator_positions is not None:
-            return fb.actuator_positions
+            if self.fusion is None:
+                return fb.actuator_positions
+            sample = self.inputs.tracker_sample(now_ns)
+            if sample is None:
+                return self.fusion.update(fb.actuator_positions, fb.stamp_ns * 1e-9)
+            return self.fusion.update(fb.actuator_positions, fb.stamp_ns * 1e-9, sample.pose, sample.stamp_ns * 1e-9)
         pose = self.inputs.tracker_pose(now_ns)  # fresh, plausible, from a live tracker
         if pose is not None:
             q = kin.actuator_positions(self.platform, pose)

@@ -196,12 +196,17 @@ class CommandInputs:
                 self._event("info", text, now)
 
     # ------------------------------------------------------------------ loop side
-    def tracker_pose(self, now_ns: int) -> np.ndarray | None:
-        """The newest tracker pose if it is fresh and came from a live tracker, else None."""
+    def tracker_sample(self, now_ns: int) -> TrackerSample | None:
+        """The newest tracker sample if it is fresh and came from a live tracker, else None."""
         item = self.tracker.peek_from_rt()
         if item is None or not item.live or (now_ns - item.stamp_ns) * 1e-9 > self.pose_max_age_s:
             return None
-        return item.pose
+        return item
+
+    def tracker_pose(self, now_ns: int) -> np.ndarray | None:
+        """The newest tracker pose if it is fresh and came from a live tracker, else None."""
+        item = self.tracker_sample(now_ns)
+        return None if item is None else item.pose
 
     # ------------------------------------------------------------------ events
     def _event(self, kind: str, message: str, now: int, reason: str | None = None) -> None:
