@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
@@ -167,56 +168,74 @@ def blind_sim_driver(config):
     return BlindSimDriver(config.backend, config.platform, config.loop.rate_hz)
 
 
-def test_a_tracker_closes_the_loop_and_its_silence_opens_it(tmp_path):
+@contextlib.contextmanager
+def daemon_on_the_bus(name: str, make_driver):
+    """A daemon at 200 Hz listening on loopback Zenoh, its driver ``make_driver(config)``, and a client session."""
     from stewart_rt.config.loader import load_config, with_overrides
     from stewart_rt.service.daemon import Daemon
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = with_overrides(
-        load_config(None), loop={"rate_hz": 200.0, "realtime": False}, bus={"name": "tracked", "listen": endpoint}
+        load_config(None), loop={"rate_hz": 200.0, "realtime": False}, bus={"name": name, "listen": endpoint}
     )
-    driver = blind_sim_driver(cfg)
+    driver = make_driver(cfg)
     daemon = Daemon(cfg, driver=driver)
     daemon.start_threads(bus=True)
     runner = threading.Thread(target=daemon.run, kwargs={"duration_s": 60.0}, daemon=True)
     runner.start()
     session = open_client_session(connect=[endpoint])
-    tracking = threading.Event()
     try:
-        watcher = Watcher(session, "tracked")
-        assert wait_until(lambda: watcher.telemetry is not None, timeout_s=30)
-        assert watcher.telemetry.q_measured is None  # no feedback: open loop
-        pub = session.declare_publisher(Keys("tracked").pose_measured, congestion_control=zenoh.CongestionControl.BLOCK)
-        assert wait_until(lambda: pub.matching_status.matching)
-
-        def track() -> None:  # a motion tracker watching the simulated platform at 200 Hz
-            while tracking.is_set():
-                pose = driver.plant.state().pose
-                pub.put(encode(PoseMeasured(stamp_ns=time.time_ns(), pose=[float(v) for v in pose], source="tracker")))
-                time.sleep(0.005)
-
-        tracking.set()
-        tracker = threading.Thread(target=track, daemon=True)
-        tracker.start()
-        assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].closed_loop, timeout_s=10)
-        assert any(e.kind == "mode" and "closed loop armed" in e.message for e in watcher.events)
-        assert wait_until(lambda: watcher.telemetry.q_measured is not None, timeout_s=5)
-
-        r = cli("publish", "pose", "0", "0", "0.008", "0", "0", "0", "--name", "tracked", "--connect", endpoint)
-        assert r.returncode == 0, r.stderr
-        assert wait_until(lambda: abs(driver.plant.state().pose[2] - 0.008) < 2e-3, timeout_s=10)
-
-        tracking.clear()  # the tracker goes quiet: its poses turn stale and the loop opens
-        tracker.join()
-        assert wait_until(lambda: not watcher.statuses[-1].closed_loop, timeout_s=10)
-        assert wait_until(lambda: watcher.telemetry.q_measured is None, timeout_s=5)
-        assert np.isfinite(driver.plant.state().pose).all()
+        yield daemon, driver, session, endpoint
     finally:
-        tracking.clear()
         session.close()
         daemon.request_stop()
         runner.join(timeout=30)
         daemon.stop_threads()
+
+
+class TrackerThread:
+    """A motion tracker watching the simulated platform, each pose stamped when it was seen."""
+
+    def __init__(self, session, name: str, driver, rate_hz: float):
+        self.pub = session.declare_publisher(Keys(name).pose_measured, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_until(lambda: self.pub.matching_status.matching)
+        self.driver, self.period_s = driver, 1.0 / rate_hz
+        self.running = threading.Event()
+        self.thread = threading.Thread(target=self._track, daemon=True)
+
+    def _track(self) -> None:
+        while self.running.is_set():
+            stamp, pose = time.time_ns(), self.driver.plant.state().pose
+            self.pub.put(encode(PoseMeasured(stamp_ns=stamp, pose=[float(v) for v in pose], source="tracker")))
+            time.sleep(self.period_s)
+
+    def __enter__(self) -> TrackerThread:
+        self.running.set()
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.running.clear()
+        self.thread.join(timeout=10)
+
+
+def test_a_tracker_closes_the_loop_and_its_silence_opens_it():
+    with daemon_on_the_bus("tracked", blind_sim_driver) as (_, driver, session, endpoint):
+        watcher = Watcher(session, "tracked")
+        assert wait_until(lambda: watcher.telemetry is not None, timeout_s=30)
+        assert watcher.telemetry.q_measured is None  # no feedback: open loop
+        with TrackerThread(session, "tracked", driver, 200.0):
+            assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].closed_loop, timeout_s=10)
+            assert any(e.kind == "mode" and "closed loop armed" in e.message for e in watcher.events)
+            assert wait_until(lambda: watcher.telemetry.q_measured is not None, timeout_s=5)
+
+            r = cli("publish", "pose", "0", "0", "0.008", "0", "0", "0", "--name", "tracked", "--connect", endpoint)
+            assert r.returncode == 0, r.stderr
+            assert wait_until(lambda: abs(driver.plant.state().pose[2] - 0.008) < 2e-3, timeout_s=10)
+        # the tracker went quiet: its poses turn stale and the loop opens
+        assert wait_until(lambda: not watcher.statuses[-1].closed_loop, timeout_s=10)
+        assert wait_until(lambda: watcher.telemetry.q_measured is None, timeout_s=5)
+        assert np.isfinite(driver.plant.state().pose).all()
 
 
 def test_tracker_poses_correct_miscalibrated_pots_on_the_running_daemon():
@@ -225,45 +244,23 @@ def test_tracker_poses_correct_miscalibrated_pots_on_the_running_daemon():
     from drivers.sim import SimDriver
     from sim_plant import Plant
     from sim_plant.sensors import SensorConfig
-    from stewart_rt.config.loader import load_config, with_overrides
-    from stewart_rt.service.daemon import Daemon
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg = with_overrides(
-        load_config(None), loop={"rate_hz": 200.0, "realtime": False}, bus={"name": "fused", "listen": endpoint}
-    )
-    plant = Plant(cfg.platform, seed=3, pulse_period_s=0.003, sensors=SensorConfig(position_offset_std=5e-3))
-    driver = SimDriver(cfg.backend, cfg.platform, cfg.loop.rate_hz, plant=plant)
-    daemon = Daemon(cfg, driver=driver)
-    assert daemon.fusion is not None and "corrected by tracker poses" in daemon.feedback
-    daemon.start_threads(bus=True)
-    runner = threading.Thread(target=daemon.run, kwargs={"duration_s": 60.0}, daemon=True)
-    runner.start()
-    session = open_client_session(connect=[endpoint])
-    tracking = threading.Event()
+    def miscalibrated(cfg):
+        plant = Plant(cfg.platform, seed=3, pulse_period_s=0.003, sensors=SensorConfig(position_offset_std=5e-3))
+        return SimDriver(cfg.backend, cfg.platform, cfg.loop.rate_hz, plant=plant)
 
     def settled_error() -> tuple[float, float]:
         time.sleep(3.0)  # six correction times of 0.5 s
         pose = driver.plant.state().pose  # the target is home
         return float(np.linalg.norm(pose[:3])), float(np.linalg.norm(pose[3:]))
 
-    try:
+    with daemon_on_the_bus("fused", miscalibrated) as (daemon, driver, session, _):
+        assert daemon.fusion is not None and "corrected by tracker poses" in daemon.feedback
         watcher = Watcher(session, "fused")
         assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].closed_loop, timeout_s=30)
         pos_pots, rot_pots = settled_error()
-        pub = session.declare_publisher(Keys("fused").pose_measured, congestion_control=zenoh.CongestionControl.BLOCK)
-        assert wait_until(lambda: pub.matching_status.matching)
-
-        def track() -> None:  # an optical tracker at about 120 Hz, stamping each pose when it saw it
-            while tracking.is_set():
-                stamp, pose = time.time_ns(), driver.plant.state().pose
-                pub.put(encode(PoseMeasured(stamp_ns=stamp, pose=[float(v) for v in pose], source="tracker")))
-                time.sleep(1 / 120)
-
-        tracking.set()
-        tracker = threading.Thread(target=track, daemon=True)
-        tracker.start()
-        pos_fused, rot_fused = settled_error()
+        with TrackerThread(session, "fused", driver, 120.0):  # an optical tracker at about 120 Hz
+            pos_fused, rot_fused = settled_error()
         print(
             f"pots alone {pos_pots * 1e3:.3f} mm {np.degrees(rot_pots):.3f}°; "
             f"with the tracker {pos_fused * 1e3:.3f} mm {np.degrees(rot_fused):.3f}°"
@@ -271,9 +268,3 @@ def test_tracker_poses_correct_miscalibrated_pots_on_the_running_daemon():
         assert rot_pots > 2e-3  # the offsets really tilt the platform (> 0.11°)
         assert rot_fused < 0.3 * rot_pots and pos_fused < max(0.5 * pos_pots, 2e-5)
         assert daemon.fusion.poses_used > 100
-    finally:
-        tracking.clear()
-        session.close()
-        daemon.request_stop()
-        runner.join(timeout=30)
-        daemon.stop_threads()

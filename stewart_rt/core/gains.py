@@ -220,6 +220,21 @@ def controller_gains_from_mapping(where: str, table: Any) -> ControllerGains:
     return ControllerGains(**kwargs)
 
 
+def _verified_range(data: dict[str, Any], key: str, where: str, unit: str) -> tuple[float, float] | None:
+    """``key = [lo, hi]`` with 0 < lo ≤ hi, or None when the file makes no claim."""
+    value = data.get(key)
+    if value is None:
+        return None
+    if (
+        not isinstance(value, list)
+        or len(value) != 2
+        or not all(isinstance(x, int | float) and not isinstance(x, bool) and x > 0 for x in value)
+        or value[0] > value[1]
+    ):
+        raise GainsError(f"{where}.{key}: expected [lo, hi] with 0 < lo ≤ hi {unit}, got {value!r}")
+    return (float(value[0]), float(value[1]))
+
+
 def gains_from_mapping(data: dict[str, Any], where: str = "gains") -> Gains:
     meta = {"name", "preset", "rate_hz", "min_rate_hz", "verified_rate_hz", "verified_pulse_period_s", "validation"}
     controllers: dict[str, ControllerGains] = {}
@@ -241,26 +256,8 @@ def gains_from_mapping(data: dict[str, Any], where: str = "gains") -> Gains:
     min_rate = data.get("min_rate_hz", 0.0)
     if isinstance(min_rate, bool) or not isinstance(min_rate, int | float) or min_rate < 0:
         raise GainsError(f"{where}.min_rate_hz: expected a number ≥ 0, got {min_rate!r}")
-    verified = data.get("verified_rate_hz")
-    if verified is not None:
-        if (
-            not isinstance(verified, list)
-            or len(verified) != 2
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) and x > 0 for x in verified)
-            or verified[0] > verified[1]
-        ):
-            raise GainsError(f"{where}.verified_rate_hz: expected [lo, hi] with 0 < lo ≤ hi Hz, got {verified!r}")
-        verified = (float(verified[0]), float(verified[1]))
-    frames = data.get("verified_pulse_period_s")
-    if frames is not None:
-        if (
-            not isinstance(frames, list)
-            or len(frames) != 2
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) and x > 0 for x in frames)
-            or frames[0] > frames[1]
-        ):
-            raise GainsError(f"{where}.verified_pulse_period_s: expected [lo, hi] with 0 < lo ≤ hi s, got {frames!r}")
-        frames = (float(frames[0]), float(frames[1]))
+    verified = _verified_range(data, "verified_rate_hz", where, "Hz")
+    frames = _verified_range(data, "verified_pulse_period_s", where, "s")
     validation = data.get("validation", {})
     if not isinstance(validation, dict):
         raise GainsError(f"{where}.validation: expected a table")
