@@ -254,7 +254,7 @@ def test_tracker_poses_correct_miscalibrated_pots_on_the_running_daemon():
         pose = driver.plant.state().pose  # the target is home
         return float(np.linalg.norm(pose[:3])), float(np.linalg.norm(pose[3:]))
 
-    with daemon_on_the_bus("fused", miscalibrated) as (daemon, driver, session, _):
+    with daemon_on_the_bus("fused", miscalibrated) as (daemon, driver, session, endpoint):
         assert daemon.fusion is not None and "corrected by tracker poses" in daemon.feedback
         watcher = Watcher(session, "fused")
         assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].closed_loop, timeout_s=30)
@@ -268,3 +268,10 @@ def test_tracker_poses_correct_miscalibrated_pots_on_the_running_daemon():
         assert rot_pots > 2e-3  # the offsets really tilt the platform (> 0.11°)
         assert rot_fused < 0.3 * rot_pots and pos_fused < max(0.5 * pos_pots, 2e-5)
         assert daemon.fusion.poses_used > 100
+        # status says what the tracker found: each pot's calibration error, to within 0.5 mrad
+        status = daemon.status()
+        assert status.counters.poses_fused == daemon.fusion.poses_used
+        np.testing.assert_allclose(status.tracker_correction, -driver.plant._sensor_offsets, atol=5e-4)
+        assert wait_until(lambda: watcher.statuses[-1].tracker_correction is not None, timeout_s=5)
+        r = cli("status", "--name", "fused", "--connect", endpoint)
+        assert r.returncode == 0 and "fused  tracker correction (" in r.stdout, r.stdout + r.stderr

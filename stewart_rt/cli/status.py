@@ -81,4 +81,8 @@ def run(args: argparse.Namespace) -> int:
         for n, st in sorted(answers.items()):
             print(format_line(n, "status", st))
             print(f"{n}  feedback: {st.feedback}; realtime: {st.realtime}")
+            if st.tracker_correction is not None:  # the readings' calibration error, as the tracker sees it
+                mrad = " ".join(f"{v * 1e3:+.2f}" for v in st.tracker_correction)
+                fused = st.counters.poses_fused
+                print(f"{n}  tracker correction ({fused} poses): {mrad} mrad on servo arms, mm on legs")
     return 0

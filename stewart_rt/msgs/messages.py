@@ -175,7 +175,8 @@ class Counters(msgspec.Struct, kw_only=True):
     missed_deadlines: NonNegInt = 0
     setpoints_accepted: NonNegInt = 0
     setpoints_rejected: NonNegInt = 0  # every refused setpoint, oversized and dropped ones included
-    poses_rejected: NonNegInt = 0  # tracker poses refused (stamp, plausibility, size)
+    poses_rejected: NonNegInt = 0  # tracker poses refused (stamp, plausibility, size, too old to compare)
+    poses_fused: NonNegInt = 0  # tracker poses that corrected the board's readings (TrackerFusion)
     estops_engaged: NonNegInt = 0  # engage messages taken (each one reaches the loop)
     releases_refused: NonNegInt = 0  # stale, unstamped or racing releases
     telemetry_dropped: NonNegInt = 0
@@ -211,6 +212,8 @@ class Status(_Message):
     estop: bool = False
     counters: Counters = msgspec.field(default_factory=Counters)
     timing: TimingStats = msgspec.field(default_factory=TimingStats)
+    # what tracker poses add to the board's readings (rad or m per actuator): its calibration error
+    tracker_correction: Vec6 | None = None
 
 
 class Event(_Message):

@@ -278,6 +278,10 @@ class Daemon:
         if loop:
             counters.ticks = loop.result.ticks
             counters.missed_deadlines = loop.result.missed_deadlines
+        fused = self.fusion is not None and self.fusion.poses_used > 0
+        if self.fusion is not None:
+            counters.poses_fused = self.fusion.poses_used
+            counters.poses_rejected += self.fusion.poses_refused
         return Status(
             stamp_ns=self.clock.wall_ns(),
             name=self.name,
@@ -293,6 +297,7 @@ class Daemon:
             estop=self.supervisor.state == "estop",
             counters=counters,
             timing=TimingStats(**t) if t else TimingStats(),
+            tracker_correction=[float(v) for v in self.fusion.correction] if fused else None,
         )
 
     def config_json(self) -> dict[str, Any]:
