@@ -56,6 +56,7 @@ def rss_kib(pid: int) -> int:
 
 RX_LIMIT: int | None = None  # --rx-limit: Zenoh's own transport limit on received messages
 LOOP_CPU: int | None = None  # --cpu: pin the daemon's loop thread, as the shipped unit does
+PRELOAD: str | None = None  # --preload: a shared library (an allocator) LD_PRELOADed into the daemon
 
 
 def start_daemon(endpoint: str, log: Path, duration_s: float | None = None) -> subprocess.Popen:
@@ -77,7 +78,10 @@ def start_daemon(endpoint: str, log: Path, duration_s: float | None = None) -> s
         args += ["--zenoh-config", str(conf)]
     if duration_s is not None:
         args += ["--duration", str(duration_s)]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = None
+    if PRELOAD is not None:  # another allocator for the daemon alone (the sender keeps its own)
+        env = {**os.environ, "LD_PRELOAD": PRELOAD}
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
 def wait_alive(session, timeout_s: float = 120.0) -> None:
@@ -373,12 +377,13 @@ def main() -> None:
         help="give the daemon a Zenoh config with transport.link.rx.max_message_size = BYTES",
     )
     ap.add_argument("--cpu", type=int, metavar="N", help="pin the daemon's loop to CPU N (the unit's --cpu 1)")
+    ap.add_argument("--preload", metavar="LIB", help="LD_PRELOAD this library into the daemon (e.g. jemalloc)")
     args = ap.parse_args()
     if args.quick:
         args.messages, args.quiet_s, args.estop_every = 20_000, 5.0, 2_000
 
-    global RX_LIMIT, LOOP_CPU
-    RX_LIMIT, LOOP_CPU = args.rx_limit, args.cpu
+    global RX_LIMIT, LOOP_CPU, PRELOAD
+    RX_LIMIT, LOOP_CPU, PRELOAD = args.rx_limit, args.cpu, args.preload
     sys.path.insert(0, str(ROOT))
     from stewart_rt.config.loader import load_config
     from stewart_rt.edges.zenoh_config import open_client_session
