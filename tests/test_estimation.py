@@ -92,7 +92,28 @@ def test_tracker_fusion_refuses_poses_it_cannot_use_and_skips_one_it_has_used(ro
     assert fusion.add_tracker_pose(home, 0.09)
     fusion.update(q0, 0.1, home, 0.09)  # the same pose on the next tick: skipped, not refused
     assert fusion.poses_used == 1 and fusion.poses_refused == 3
+    bad = np.array([0, 0, 0.5, 0, 0, 0])
+    for k in range(3):  # an unusable pose offered tick after tick counts once
+        fusion.update(q0, 0.102 + 0.002 * k, bad, 0.095)
+    assert fusion.poses_refused == 4
     assert not fusion.add_tracker_pose(home, 0.05)  # older than the last one used
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="correction_time_s"):
             TrackerFusion(rotary, bad)
+
+
+def test_one_pose_after_a_tracker_outage_moves_the_correction_a_bounded_share(rotary):
+    from stewart_rt.core.estimation import MAX_POSE_GAP_S, TrackerFusion
+
+    fusion = TrackerFusion(rotary, 0.5, history_s=0.1, capacity=100)
+    q0 = kin.home_servo_angles(rotary)
+    for k in range(50):
+        fusion.update(q0 + 0.01, k * 0.002)  # readings 10 mrad high on every servo
+    assert fusion.add_tracker_pose(np.zeros(6), 0.098)  # the first pose, after ~0.1 s of readings
+    share = 1 - np.exp(-MAX_POSE_GAP_S / 0.5)
+    np.testing.assert_allclose(fusion.correction, -0.01 * share, rtol=0.05)
+    for k in range(50, 5050):  # ten seconds later, with no pose in between
+        fusion.update(q0 + 0.01, k * 0.002)
+    before = fusion.correction.copy()
+    assert fusion.add_tracker_pose(np.zeros(6), 10.098)
+    np.testing.assert_allclose(fusion.correction - before, (-0.01 - before) * share, rtol=1e-6)

@@ -83,6 +83,9 @@ class PoseEstimator:
 
 #: How long a tracker takes to pull the actuator readings onto its poses (``controller.tracker_correction_s``).
 DEFAULT_TRACKER_CORRECTION_S = 0.5
+#: The most time one tracker pose may stand for (a 10 Hz tracker's spacing): after an outage the
+#: next pose moves the correction by 1 − exp(−0.1/τ) of the way, 18 % at τ = 0.5 s.
+MAX_POSE_GAP_S = 0.1
 
 
 class TrackerFusion:
@@ -127,7 +130,8 @@ class TrackerFusion:
         self._readings = np.zeros((capacity, 6))
         self._head = 0
         self._count = 0
-        self._last_stamp_s = -math.inf
+        self._last_stamp_s = -math.inf  # of the last pose used
+        self._last_offered_s = -math.inf  # of the last pose offered through update()
         self.poses_used = 0
         self.poses_refused = 0
 
@@ -137,21 +141,27 @@ class TrackerFusion:
         self._times[:] = -np.inf
         self._count = 0
         self._last_stamp_s = -math.inf
+        self._last_offered_s = -math.inf
 
     def update(
         self, q_measured: np.ndarray, t_s: float, pose: np.ndarray | None = None, pose_stamp_s: float | None = None
     ) -> np.ndarray:
         """One tick: keep the reading taken at ``t_s``, correct by the tracker pose taken at
-        ``pose_stamp_s`` if one is given (the same pose again is skipped), and return the
-        corrected reading (a new array)."""
+        ``pose_stamp_s`` if one is given (a pose offered before, used or refused, is skipped:
+        the daemon offers the newest every tick), and return the corrected reading (a new array)."""
         i = self._head
         self._times[i] = t_s
         self._readings[i] = q_measured
         self._head = (i + 1) % self._times.size
         self._count = min(self._count + 1, self._times.size)
-        if pose is not None and pose_stamp_s is not None and pose_stamp_s != self._last_stamp_s:
+        offered = (self._last_offered_s, self._last_stamp_s)
+        if pose is not None and pose_stamp_s is not None and pose_stamp_s not in offered:
+            self._last_offered_s = pose_stamp_s
             self.add_tracker_pose(pose, pose_stamp_s)
         return q_measured + self.correction
+
+    def _oldest_time(self) -> float:
+        return float(self._times[(self._head - self._count) % self._times.size])
 
     def _reading_at(self, t_s: float) -> np.ndarray | None:
         """The reading at ``t_s``, interpolated between the two around it; None outside the history."""
@@ -186,7 +196,10 @@ class TrackerFusion:
         if seen is None or unreachable != 0 or not np.all(np.isfinite(q_tracked)):
             self.poses_refused += 1
             return False
-        dt = stamp_s - self._last_stamp_s if math.isfinite(self._last_stamp_s) else self.correction_time_s
+        # Δt since the last pose used (the first: since the oldest reading kept), at most
+        # MAX_POSE_GAP_S, so one pose after a tracker outage moves b by a bounded share, not all of it
+        since = self._last_stamp_s if math.isfinite(self._last_stamp_s) else self._oldest_time()
+        dt = min(max(stamp_s - since, 0.0), MAX_POSE_GAP_S)
         gain = 1.0 - math.exp(-dt / self.correction_time_s)
         self.correction += gain * (q_tracked - seen - self.correction)
         self._last_stamp_s = stamp_s
