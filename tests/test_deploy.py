@@ -197,16 +197,34 @@ def test_a_signal_to_the_whole_process_group_stops_cleanly_and_keeps_the_log(tmp
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
-def test_systemd_analyze_verify_finds_nothing_but_the_absent_install(tmp_path):
-    unit = tmp_path / "stewart-rt.service"
-    shutil.copy(UNIT, unit)
+def _verify_problems(unit) -> list[str]:
+    """What ``systemd-analyze verify`` says of a unit (and the drop-ins beside it), but the absent install."""
     r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
-    problems = [
+    return [
         line
         for line in (r.stdout + r.stderr).splitlines()
         if line.strip() and "/opt/stewart-rt/venv/bin/stewart-rt is not executable" not in line
     ]
-    assert problems == []
+
+
+def test_systemd_analyze_verify_finds_nothing_but_the_absent_install(tmp_path):
+    unit = tmp_path / "stewart-rt.service"
+    shutil.copy(UNIT, unit)
+    assert _verify_problems(unit) == []
+
+
+def test_the_realtime_drop_in_verifies_and_grants_two_capabilities_only(tmp_path):
+    shutil.copy(UNIT, tmp_path / "stewart-rt.service")
+    drop_in = UNIT.parent / "stewart-rt-realtime.conf"
+    (tmp_path / "stewart-rt.service.d").mkdir()
+    shutil.copy(drop_in, tmp_path / "stewart-rt.service.d" / "realtime.conf")
+    # systemd-analyze reads the drop-in beside the unit: an unknown key would show here
+    assert _verify_problems(tmp_path / "stewart-rt.service") == []
+    keys = [line.split("=", 1) for line in drop_in.read_text().splitlines() if "=" in line and not line.startswith("#")]
+    assert dict(keys) == {
+        "CapabilityBoundingSet": "CAP_SYS_NICE CAP_IPC_LOCK",
+        "AmbientCapabilities": "CAP_SYS_NICE CAP_IPC_LOCK",
+    }
 
 
 def _recv_all(sock, until: str, timeout_s: float = 120.0) -> list[str]:
