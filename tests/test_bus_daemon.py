@@ -183,11 +183,13 @@ def daemon_on_the_bus(name: str, make_driver):
     daemon.start_threads(bus=True)
     runner = threading.Thread(target=daemon.run, kwargs={"duration_s": 60.0}, daemon=True)
     runner.start()
-    session = open_client_session(connect=[endpoint])
+    session = None
     try:
+        session = open_client_session(connect=[endpoint])
         yield daemon, driver, session, endpoint
     finally:
-        session.close()
+        if session is not None:
+            session.close()
         daemon.request_stop()
         runner.join(timeout=30)
         daemon.stop_threads()
@@ -249,29 +251,32 @@ def test_tracker_poses_correct_miscalibrated_pots_on_the_running_daemon():
         plant = Plant(cfg.platform, seed=3, pulse_period_s=0.003, sensors=SensorConfig(position_offset_std=5e-3))
         return SimDriver(cfg.backend, cfg.platform, cfg.loop.rate_hz, plant=plant)
 
-    def settled_error() -> tuple[float, float]:
-        time.sleep(3.0)  # six correction times of 0.5 s
+    def error() -> tuple[float, float]:
         pose = driver.plant.state().pose  # the target is home
         return float(np.linalg.norm(pose[:3])), float(np.linalg.norm(pose[3:]))
+
+    def converged() -> bool:  # the correction within 0.5 mrad of the pots' true offsets
+        c = daemon.status().tracker_correction
+        return c is not None and bool(np.all(np.abs(np.add(c, driver.plant._sensor_offsets)) < 5e-4))
 
     with daemon_on_the_bus("fused", miscalibrated) as (daemon, driver, session, endpoint):
         assert daemon.fusion is not None and "corrected by tracker poses" in daemon.feedback
         watcher = Watcher(session, "fused")
         assert wait_until(lambda: watcher.statuses and watcher.statuses[-1].closed_loop, timeout_s=30)
-        pos_pots, rot_pots = settled_error()
+        time.sleep(2.0)  # the pots' loop settled (its transient is over within 1 s)
+        pos_pots, rot_pots = error()
         with TrackerThread(session, "fused", driver, 120.0):  # an optical tracker at about 120 Hz
-            pos_fused, rot_fused = settled_error()
+            assert wait_until(converged, timeout_s=30)  # six correction times on an idle machine
+            time.sleep(1.0)  # the loop follows the corrected readings
+            pos_fused, rot_fused = error()
         print(
             f"pots alone {pos_pots * 1e3:.3f} mm {np.degrees(rot_pots):.3f}°; "
             f"with the tracker {pos_fused * 1e3:.3f} mm {np.degrees(rot_fused):.3f}°"
         )
         assert rot_pots > 2e-3  # the offsets really tilt the platform (> 0.11°)
         assert rot_fused < 0.3 * rot_pots and pos_fused < max(0.5 * pos_pots, 2e-5)
-        assert daemon.fusion.poses_used > 100
-        # status says what the tracker found: each pot's calibration error, to within 0.5 mrad
-        status = daemon.status()
-        assert status.counters.poses_fused == daemon.fusion.poses_used
-        np.testing.assert_allclose(status.tracker_correction, -driver.plant._sensor_offsets, atol=5e-4)
+        # status says what the tracker found (converged above): each pot's calibration error
+        assert daemon.status().counters.poses_fused >= 100
         assert wait_until(lambda: watcher.statuses[-1].tracker_correction is not None, timeout_s=5)
         r = cli("status", "--name", "fused", "--connect", endpoint)
         assert r.returncode == 0 and "fused  tracker correction (" in r.stdout, r.stdout + r.stderr

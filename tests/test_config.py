@@ -89,6 +89,9 @@ def test_closed_loop_on_an_rc_servo_board_is_held_to_the_frame_its_gains_were_ve
     assert with_overrides(maestro, backend={"pulse_period_s": 0.005}).closed_loop_servo_frame_s == 0.005
     assert with_overrides(maestro, controller={"kind": "open-loop"}).closed_loop_servo_frame_s is None
     assert with_overrides(cfg, backend={"kind": "dynamixel", "port": "/dev/null"}).closed_loop_servo_frame_s is None
+    blind = with_overrides(maestro, backend={"feedback_channels": ()})  # no pots on the board
+    assert blind.closed_loop_servo_frame_s == 0.020  # a tracker on the bus may still close the loop
+    assert with_overrides(blind, bus={"enabled": False}).closed_loop_servo_frame_s is None  # open loop for good
     # 500 Hz on a factory Maestro: no shipped set holds a 20 ms frame at that rate, so it is refused
     # before anything opens the port, in one line that says what to change
     with pytest.raises(CliError, match="verified at 500 Hz with a 20 ms servo frame"):

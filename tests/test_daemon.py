@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -175,6 +176,9 @@ def wait_for(predicate, timeout_s=10.0):
     return predicate()
 
 
+MAESTRO_TOML = Path(__file__).parents[1] / "deploy" / "maestro.toml"
+
+
 def run_cli(*args, timeout=90):
     return subprocess.run(
         [sys.executable, "-m", "stewart_rt.cli", "run", *args], capture_output=True, text=True, timeout=timeout
@@ -242,8 +246,11 @@ def test_sigterm_parks_and_exits_zero():
     [
         (["--rate", "-5"], "loop.rate_hz"),
         (["--backend", "maestro", "--rate", "100"], "port"),
-        # a factory Maestro's 20 ms frame at 500 Hz: no shipped set is verified there
-        (["--backend", "maestro", "--port", "/dev/null"], "verified at 500 Hz with a 20 ms servo frame"),
+        # the shipped Maestro config (pots, the factory 20 ms frame) at 500 Hz: no set is verified there
+        (
+            ["--config", str(MAESTRO_TOML), "--rate", "500", "--port", "/dev/null"],
+            "verified at 500 Hz with a 20 ms servo frame",
+        ),
         (["--config", "/nonexistent.toml"], "no such file"),
     ],
 )

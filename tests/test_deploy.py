@@ -196,7 +196,9 @@ def test_a_signal_to_the_whole_process_group_stops_cleanly_and_keeps_the_log(tmp
     assert any("stopped" in m for m in messages), messages
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+needs_systemd_analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
+
+
 def _verify_problems(unit) -> list[str]:
     """What ``systemd-analyze verify`` says of a unit (and the drop-ins beside it), but the absent install."""
     r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
@@ -207,12 +209,14 @@ def _verify_problems(unit) -> list[str]:
     ]
 
 
+@needs_systemd_analyze
 def test_systemd_analyze_verify_finds_nothing_but_the_absent_install(tmp_path):
     unit = tmp_path / "stewart-rt.service"
     shutil.copy(UNIT, unit)
     assert _verify_problems(unit) == []
 
 
+@needs_systemd_analyze
 def test_the_realtime_drop_in_verifies_and_grants_two_capabilities_only(tmp_path):
     shutil.copy(UNIT, tmp_path / "stewart-rt.service")
     drop_in = UNIT.parent / "stewart-rt-realtime.conf"

@@ -105,14 +105,14 @@ def test_tracker_fusion_refuses_poses_it_cannot_use_and_skips_one_it_has_used(ro
 def test_one_pose_after_a_tracker_outage_moves_the_correction_a_bounded_share(rotary):
     from stewart_rt.core.estimation import MAX_POSE_GAP_S, TrackerFusion
 
-    fusion = TrackerFusion(rotary, 0.5, history_s=0.1, capacity=100)
+    fusion = TrackerFusion(rotary, 0.5, history_s=0.1, capacity=200)
     q0 = kin.home_servo_angles(rotary)
-    for k in range(50):
-        fusion.update(q0 + 0.01, k * 0.002)  # readings 10 mrad high on every servo
-    assert fusion.add_tracker_pose(np.zeros(6), 0.098)  # the first pose, after ~0.1 s of readings
+    for k in range(100):
+        fusion.update(q0 + 0.01, k * 0.002)  # readings 10 mrad high on every servo, for 0.2 s
+    assert fusion.add_tracker_pose(np.zeros(6), 0.198)  # the first pose: 0.2 s of readings, weighed as 0.1
     share = 1 - np.exp(-MAX_POSE_GAP_S / 0.5)
     np.testing.assert_allclose(fusion.correction, -0.01 * share, rtol=0.05)
-    for k in range(50, 5050):  # ten seconds later, with no pose in between
+    for k in range(100, 5100):  # ten seconds later, with no pose in between
         fusion.update(q0 + 0.01, k * 0.002)
     before = fusion.correction.copy()
     assert fusion.add_tracker_pose(np.zeros(6), 10.098)

@@ -423,10 +423,10 @@ def test_a_tracker_arms_closed_loop_only_when_live():
     d._board_feedback = False  # as on a Maestro without pot feedback
     now = time.time_ns()
     d.on_pose_payload(encode(PoseMeasured(stamp_ns=now, pose=[0.004, 0, 0, 0, 0, 0])))
-    assert d._measured_q(None, now) is None
+    assert d._measured_q(None, d.inputs.tracker_sample(now)) is None
     for k in range(1, 12):
         stamp = now + k * 20_000_000
         d.inputs._wall_ns = lambda s=stamp: s  # the receive clock at that pose's arrival
         d.on_pose_payload(encode(PoseMeasured(stamp_ns=stamp, pose=[0.004, 0, 0, 0, 0, 0])))
-    assert d._measured_q(None, stamp) is not None
+    assert d._measured_q(None, d.inputs.tracker_sample(stamp)) is not None
     assert dataclasses.is_dataclass(d.inputs.tracker.peek_from_rt())

@@ -116,6 +116,10 @@ def test_the_default_rotary_set_is_the_one_tuned_nearest_the_rate_among_those_ve
     g = load_gains(None, rotary, rate)
     assert g.verified_at(rate)
     assert g.name == expected  # ranges from probe-contact's held-out table (docs/control.md)
+
+
+def test_a_rotary_set_named_outside_its_rates_is_refused():
+    rotary = load_preset("rotary")
     with pytest.raises(GainsError, match="verified only at 250–1000 Hz"):
         load_gains("rotary-500hz", rotary, 200.0)
     with pytest.raises(GainsError, match="verified only at 100–300 Hz"):

@@ -40,6 +40,7 @@ from sim_plant import PlantEnvelopeError, SensorConfig, realistic_sensors
 from sim_plant.scenarios import SCENARIOS, make_scenario, parse_plant_variants
 from stewart_rt.analysis import compiled_runner as cr
 from stewart_rt.analysis import metrics
+from stewart_rt.config.loader import BusConfig
 from stewart_rt.core.controllers import Controller
 from stewart_rt.core.estimation import DEFAULT_TRACKER_CORRECTION_S, TrackerFusion
 from stewart_rt.core.geometry import Platform
@@ -205,17 +206,14 @@ class RunConditions:
         return self.tracker is not None or bool(self.position_offset_std)
 
     def make_fusion(self, platform: Platform, rate_hz: float) -> TrackerFusion | None:
-        """The daemon's tracker fusion for a run with a tracker, else None."""
+        """The daemon's tracker fusion for a run with a tracker (the default bus's pose age limit),
+        else None. One difference: the sim knows its sensors' latency and passes it; a board's
+        is unknown, so the daemon counts it as 0."""
         if self.tracker is None:
             return None
-        history = max(0.25, 4 * self.tracker.latency_s)
-        return TrackerFusion(
-            platform,
-            self.tracker.correction_s,
-            history_s=history,
-            capacity=math.ceil(history * rate_hz) + 4,
-            sensor_latency_s=self.sensor_config(platform).latency_s,
-        )
+        max_age_s = BusConfig().pose_feedback_max_age_s
+        latency_s = self.sensor_config(platform).latency_s
+        return TrackerFusion.for_loop(platform, self.tracker.correction_s, max_age_s, rate_hz, latency_s)
 
     def servo_frame_s(self, platform: Platform) -> float | None:
         """The RC-servo frame the plant will have: ``pulse_period_s``, or the servo model's (rotary only)."""

@@ -10,6 +10,7 @@ import math
 
 from stewart_rt.analysis.simulation import RunConditions, ScenarioError, default_rate_hz, load_scenario
 from stewart_rt.cli.common import CliError, plots_folder, print_json
+from stewart_rt.cli.run_conditions import add_pulse_period_arg
 from stewart_rt.config.gains_files import load_gains
 from stewart_rt.core.controllers import FEEDBACK_CONTROLLERS
 from stewart_rt.core.gains import GainsError
@@ -31,13 +32,7 @@ def register(p: argparse.ArgumentParser) -> None:
         default="scenario",
         help="the scenario's sensors or sim_plant.realistic_sensors in every case (default scenario)",
     )
-    p.add_argument(
-        "--pulse-period",
-        type=float,
-        default=None,
-        metavar="S",
-        help="rotary only: the RC-servo pulse frame in every case (default the servo model's 0.003)",
-    )
+    add_pulse_period_arg(p)
     p.add_argument("--plots", default=None, metavar="DIR", help="write <scenario>_<controller>_robustness.png here")
     p.add_argument("--json", action="store_true", help="print the JSON document (every case, legs, margins)")
 

@@ -65,7 +65,12 @@ def add_run_condition_args(p: argparse.ArgumentParser, *, sensors_both: bool = F
         help="an external pose tracker whose poses correct the actuator readings, as on the daemon "
         "(e.g. 120,0.01,1e-4,8.7e-4; the Python loop)",
     )
-    g.add_argument(
+    add_pulse_period_arg(g)
+
+
+def add_pulse_period_arg(p) -> None:
+    """``--pulse-period S``: a rotary plant's RC-servo frame (simulate, tune, robustness)."""
+    p.add_argument(
         "--pulse-period",
         type=float,
         default=None,

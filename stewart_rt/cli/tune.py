@@ -17,7 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from sim_plant.scenarios import SCENARIOS
-from stewart_rt.analysis.simulation import THESIS_MAX_ERROR_M, ScenarioError, default_rate_hz, load_scenario
+from stewart_rt.analysis.simulation import (
+    THESIS_MAX_ERROR_M,
+    RunConditions,
+    ScenarioError,
+    default_rate_hz,
+    load_scenario,
+)
 from stewart_rt.cli.common import CliError, print_json
 from stewart_rt.cli.run_conditions import add_run_condition_args, run_conditions_from_args
 from stewart_rt.config.gains_files import load_gains, write_gains_file
@@ -105,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     except GainsError as exc:
         raise CliError(str(exc)) from None
 
-    if args.tracker is not None or args.position_offset is not None:
+    if run_conditions_from_args(args, rate).needs_python_loop:
         raise CliError("--tracker and --position-offset: tune runs the compiled loop, which lacks them; use simulate")
     if args.ensemble == "robust":
         if args.pulse_period is not None:
@@ -208,6 +214,7 @@ def _run_robust(args, platform, scenarios, kinds, start, rate, duration, out) ->
 
     train = training_ensemble(scenarios, rate, seed=args.seed)
     held_out = validation_ensemble(scenarios, rate, seed=args.seed + 1)
+    frame = RunConditions().servo_frame_s(platform)  # the robust ensemble runs the servo model's
     gains = Gains(
         out.stem,
         platform.name,
@@ -215,7 +222,7 @@ def _run_robust(args, platform, scenarios, kinds, start, rate, duration, out) ->
         dict(start.controllers),
         0.0,
         verified_rate_hz=(0.9 * rate, 1.1 * rate),
-        verified_pulse_period_s=(platform.servo.update_period_s,) * 2 if platform.is_rotary else None,
+        verified_pulse_period_s=None if frame is None else (frame, frame),
     )
     summary = []
     validation: dict = {}

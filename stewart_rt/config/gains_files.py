@@ -73,14 +73,13 @@ def default_set_name(platform: Platform, rate_hz: float, pulse_period_s: float |
 
         def span(g: Gains) -> str:
             text = f"{g.verified_range[0]:g}–{g.verified_range[1]:g} Hz"
-            if pulse_period_s is not None and g.verified_pulse_period_s is not None:
-                lo, hi = g.verified_pulse_period_s
-                text += f" with a {lo * 1e3:g}" + ("" if lo == hi else f"–{hi * 1e3:g}") + " ms servo frame"
+            if pulse_period_s is not None and g.frames_text is not None:
+                text += f" with a {g.frames_text} servo frame"
             return text
 
         at = f"{rate_hz:g} Hz" + (f" with a {pulse_period_s * 1e3:g} ms servo frame" if pulse_period_s else "")
         ranges = ", ".join(f"{n} {span(g)}" for n, g in sorted(sets.items()))
-        frame = f" --pulse-period {pulse_period_s:g}" if pulse_period_s else ""
+        frame = f" --ensemble single --pulse-period {pulse_period_s:g}" if pulse_period_s else ""
         raise GainsError(
             f"no shipped {family} gain set is verified at {at} ({ranges}); "
             f"tune one: stewart-rt tune --rate {rate_hz:g}{frame} ..."

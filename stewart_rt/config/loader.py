@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from stewart_rt.config.platform_table import platform_from_mapping
-from stewart_rt.core.controllers import CONTROLLERS
+from stewart_rt.core.controllers import CONTROLLERS, FEEDBACK_CONTROLLERS
 from stewart_rt.core.estimation import DEFAULT_TRACKER_CORRECTION_S
 from stewart_rt.core.geometry import GeometryError, Platform
 from stewart_rt.core.safety import SafetyConfig
@@ -118,6 +118,8 @@ DEFAULT_BAUD = {"maestro": 115200, "ssc32": 115200, "dynamixel": 1_000_000}
 #: set to 3 ms, the frame the shipped rotary gains are tuned and verified at (docs/drivers.md has
 #: what 10 and 20 ms cost the closed loop).
 DEFAULT_PULSE_PERIOD_S = {"maestro": 0.020, "ssc32": 0.020, "sim": 0.003}
+#: the backends that drive RC servos with pulses, one a frame (the sim models such servos)
+RC_SERVO_BACKENDS = ("maestro", "ssc32", "sim")
 
 
 @dataclass(frozen=True)
@@ -229,11 +231,16 @@ class Config:
 
     @property
     def closed_loop_servo_frame_s(self) -> float | None:
-        """The RC-servo frame closed loop runs with (the gains must be verified at it), or None:
-        a prismatic platform, a board without RC pulses (Dynamixel), or the open-loop controller."""
-        rc_board = self.backend.kind in DEFAULT_PULSE_PERIOD_S
-        if not (self.platform.is_rotary and rc_board) or self.controller.kind == "open-loop":
+        """The RC-servo frame closed loop runs with (the gains must be verified at it), or None
+        when closed loop cannot run on RC pulses: a prismatic platform, a board without them
+        (Dynamixel), the open-loop controller, or a board without pots and no bus for a tracker."""
+        if not (self.platform.is_rotary and self.backend.kind in RC_SERVO_BACKENDS):
             return None
+        if self.controller.kind not in FEEDBACK_CONTROLLERS:
+            return None
+        no_feedback = self.backend.kind != "sim" and not self.backend.feedback_channels
+        if no_feedback and not self.bus.enabled:
+            return None  # open loop for good: nothing can ever close it
         return self.backend.servo_pulse_period_s
 
 

@@ -131,17 +131,40 @@ class TrackerFusion:
         self._head = 0
         self._count = 0
         self._last_stamp_s = -math.inf  # of the last pose used
-        self._last_offered_s = -math.inf  # of the last pose offered through update()
+        self._last_offered_s = -math.inf  # of the last pose offered, used or refused
         self.poses_used = 0
         self.poses_refused = 0
 
     def reset(self) -> None:
-        """Forget the history and the correction (a new run, or the board came back)."""
-        self.correction[:] = 0.0
+        """Forget the history and the correction (a new run)."""
+        self.correction = np.zeros(6)
+        self._forget_history()
+
+    def _forget_history(self) -> None:
         self._times[:] = -np.inf
         self._count = 0
         self._last_stamp_s = -math.inf
         self._last_offered_s = -math.inf
+
+    @classmethod
+    def for_loop(
+        cls,
+        platform: Platform,
+        correction_time_s: float,
+        max_pose_age_s: float,
+        rate_hz: float,
+        sensor_latency_s: float = 0.0,
+    ) -> TrackerFusion:
+        """The fusion a loop at ``rate_hz`` runs: readings kept as long as a tracker pose may be old
+        (``bus.pose_feedback_max_age_s``) plus two ticks, since a reading is stamped after the tick starts."""
+        history = max_pose_age_s + 2.0 / rate_hz
+        return cls(
+            platform,
+            correction_time_s,
+            history_s=history,
+            capacity=math.ceil(history * rate_hz) + 4,
+            sensor_latency_s=sensor_latency_s,
+        )
 
     def update(
         self, q_measured: np.ndarray, t_s: float, pose: np.ndarray | None = None, pose_stamp_s: float | None = None
@@ -149,15 +172,17 @@ class TrackerFusion:
         """One tick: keep the reading taken at ``t_s``, correct by the tracker pose taken at
         ``pose_stamp_s`` if one is given (a pose offered before, used or refused, is skipped:
         the daemon offers the newest every tick), and return the corrected reading (a new array)."""
+        if self._count and t_s < self._times[(self._head - 1) % self._times.size]:
+            self._forget_history()  # the clock stepped back: kept readings no longer line up with stamps
         i = self._head
         self._times[i] = t_s
         self._readings[i] = q_measured
         self._head = (i + 1) % self._times.size
         self._count = min(self._count + 1, self._times.size)
-        offered = (self._last_offered_s, self._last_stamp_s)
-        if pose is not None and pose_stamp_s is not None and pose_stamp_s not in offered:
-            self._last_offered_s = pose_stamp_s
+        if pose is not None and pose_stamp_s is not None and pose_stamp_s != self._last_offered_s:
             self.add_tracker_pose(pose, pose_stamp_s)
+        if self.poses_used == 0:
+            return q_measured  # no tracker yet: the reading as it is
         return q_measured + self.correction
 
     def _oldest_time(self) -> float:
@@ -186,6 +211,7 @@ class TrackerFusion:
     def add_tracker_pose(self, pose: np.ndarray, stamp_s: float) -> bool:
         """Correct by one tracker pose taken at ``stamp_s``. False (and counted) when it cannot
         be used: not newer than the last, older than the history, non-finite or unreachable."""
+        self._last_offered_s = stamp_s
         if not (math.isfinite(stamp_s) and stamp_s > self._last_stamp_s) or not np.all(np.isfinite(pose)):
             self.poses_refused += 1
             return False
@@ -201,7 +227,8 @@ class TrackerFusion:
         since = self._last_stamp_s if math.isfinite(self._last_stamp_s) else self._oldest_time()
         dt = min(max(stamp_s - since, 0.0), MAX_POSE_GAP_S)
         gain = 1.0 - math.exp(-dt / self.correction_time_s)
-        self.correction += gain * (q_tracked - seen - self.correction)
+        # a new array, not in place: status() reads it from another thread
+        self.correction = self.correction + gain * (q_tracked - seen - self.correction)
         self._last_stamp_s = stamp_s
         self.poses_used += 1
         return True

@@ -127,22 +127,28 @@ class Gains:
         lo, hi = self.verified_pulse_period_s
         return lo * (1 - RATE_TOLERANCE) <= pulse_period_s <= hi * (1 + RATE_TOLERANCE)
 
+    @property
+    def frames_text(self) -> str | None:
+        """The verified servo frames in words ("2–5 ms", "20 ms"), or None without a claim."""
+        if self.verified_pulse_period_s is None:
+            return None
+        lo, hi = self.verified_pulse_period_s
+        return f"{lo * 1e3:g} ms" if lo == hi else f"{lo * 1e3:g}–{hi * 1e3:g} ms"
+
     def check_pulse_period(self, pulse_period_s: float) -> None:
         """Refuse a rotary set at an RC-servo frame it was not verified at (docs/control.md, "Servo
         frame"): a servo takes one command a frame, so a set tuned with a 3 ms frame can oscillate
         with the Maestro's factory 20 ms."""
         if self.verified_at_pulse_period(pulse_period_s):
             return
-        if self.verified_pulse_period_s is None:
-            claim = "states no servo frame it was verified at"
-        else:
-            lo, hi = self.verified_pulse_period_s
-            frames = f"{lo * 1e3:g} ms" if lo == hi else f"{lo * 1e3:g}–{hi * 1e3:g} ms"
+        frames = self.frames_text
+        claim = "states no servo frame it was verified at"
+        if frames is not None:
             claim = f"was verified with a servo frame of {frames} only"
         raise GainsError(
             f"gains {self.name!r} {claim}; refusing them for closed loop with a {pulse_period_s * 1e3:g} ms "
             f"pulse period (set backend.pulse_period_s to a verified frame, or tune a set: "
-            f"stewart-rt tune --pulse-period {pulse_period_s:g} ...)"
+            f"stewart-rt tune --ensemble single --pulse-period {pulse_period_s:g} ...)"
         )
 
     def for_controller(self, controller: str) -> ControllerGains:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import platform as host_platform
 import signal
@@ -56,7 +55,7 @@ from stewart_rt.msgs.rows import ROW_FLOATS, ROW_INTS, pack_row
 from stewart_rt.rt.clock import LoopClock, WallClock
 from stewart_rt.rt.handoff import EventRing, RowRing
 from stewart_rt.rt.loop import FixedRateLoop, TickInfo
-from stewart_rt.service.inputs import CommandInputs
+from stewart_rt.service.inputs import CommandInputs, TrackerSample
 from stewart_rt.service.state import FROM_SUPERVISOR, DaemonState, check_transition, writes_commands
 
 log = logging.getLogger("stewart_rt.daemon")
@@ -169,11 +168,9 @@ class Daemon:
         self._pulses = caps.accepts_pulses and p.is_rotary
         correction_s = config.controller.tracker_correction_s
         if self._board_feedback and config.bus.enabled and correction_s > 0:
-            # tracker poses on state/pose_measured correct the board's readings over correction_s
-            history_s = config.bus.pose_feedback_max_age_s
-            self.fusion = TrackerFusion(
-                p, correction_s, history_s=history_s, capacity=math.ceil(history_s * self.rate_hz) + 4
-            )
+            # tracker poses on state/pose_measured correct the board's readings over correction_s;
+            # a board's reading latency is not known here, so it counts as 0 (docs/control.md)
+            self.fusion = TrackerFusion.for_loop(p, correction_s, config.bus.pose_feedback_max_age_s, self.rate_hz)
         if self._board_feedback:
             self.feedback = f"{driver.kind}: measured actuator positions"
             if self.fusion is not None:
@@ -278,10 +275,12 @@ class Daemon:
         if loop:
             counters.ticks = loop.result.ticks
             counters.missed_deadlines = loop.result.missed_deadlines
-        fused = self.fusion is not None and self.fusion.poses_used > 0
-        if self.fusion is not None:
-            counters.poses_fused = self.fusion.poses_used
-            counters.poses_rejected += self.fusion.poses_refused
+        fusion = self.fusion
+        correction = None  # read once: the loop thread replaces the array, never writes into it
+        if fusion is not None:
+            counters.poses_fused = fusion.poses_used
+            counters.poses_rejected += fusion.poses_refused
+            correction = fusion.correction if counters.poses_fused else None
         return Status(
             stamp_ns=self.clock.wall_ns(),
             name=self.name,
@@ -297,7 +296,7 @@ class Daemon:
             estop=self.supervisor.state == "estop",
             counters=counters,
             timing=TimingStats(**t) if t else TimingStats(),
-            tracker_correction=[float(v) for v in self.fusion.correction] if fused else None,
+            tracker_correction=None if correction is None else [float(v) for v in correction],
         )
 
     def config_json(self) -> dict[str, Any]:
@@ -334,25 +333,24 @@ class Daemon:
         self._event("fault", message)
 
     # ------------------------------------------------------------------ the tick
-    def _measured_q(self, fb: Any, now_ns: int) -> np.ndarray | None:
+    def _measured_q(self, fb: Any, tracked: TrackerSample | None) -> np.ndarray | None:
+        """This tick's actuator positions: the board's (corrected by the tracker when fusion runs),
+        else the tracker's pose by IK. ``tracked`` is the fresh sample of a live tracker, or None."""
         if fb is not None and fb.actuator_positions is not None:
             if self.fusion is None:
                 return fb.actuator_positions
-            sample = self.inputs.tracker_sample(now_ns)
-            if sample is None:
+            if tracked is None:
                 return self.fusion.update(fb.actuator_positions, fb.stamp_ns * 1e-9)
-            return self.fusion.update(fb.actuator_positions, fb.stamp_ns * 1e-9, sample.pose, sample.stamp_ns * 1e-9)
-        pose = self.inputs.tracker_pose(now_ns)  # fresh, plausible, from a live tracker
-        if pose is not None:
-            q = kin.actuator_positions(self.platform, pose)
+            return self.fusion.update(fb.actuator_positions, fb.stamp_ns * 1e-9, tracked.pose, tracked.stamp_ns * 1e-9)
+        if tracked is not None:
+            q = kin.actuator_positions(self.platform, tracked.pose)
             if np.all(np.isfinite(q)):
                 return q
         return None
 
-    def _estimate_pose(self, q_meas: np.ndarray, now_ns: int) -> np.ndarray:
-        tracked = self.inputs.tracker_pose(now_ns)
+    def _estimate_pose(self, q_meas: np.ndarray, tracked: TrackerSample | None) -> np.ndarray:
         if tracked is not None:
-            return tracked
+            return tracked.pose
         pose = self.estimator.update(q_meas)
         return pose if self.estimator.valid else np.full(6, np.nan)
 
@@ -434,10 +432,11 @@ class Daemon:
             self._begin_stop(now_s)
         pose, pose_rate, pose_acc = self.supervisor.sample(now_s)
         self._desired_pose[:] = pose
-        q_meas = self._measured_q(fb, now_ns)
+        tracked = self.inputs.tracker_sample(now_ns)  # once a tick: both uses see the same sample
+        q_meas = self._measured_q(fb, tracked)
         if q_meas is not None:
             self._last_q = q_meas
-            self._measured_pose = self._estimate_pose(q_meas, now_ns)
+            self._measured_pose = self._estimate_pose(q_meas, tracked)
         self._update_mode(q_meas)
         relax = self.supervisor.state == "estop" and self.supervisor.relaxed
         dt = max(info.period_s, 0.25 / self.rate_hz)
