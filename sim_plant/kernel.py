@@ -147,31 +147,41 @@ def _evaluate(
 
     ``work`` is the tuple of scratch arrays from :func:`scratch`, so the hot loop allocates nothing.
     """
-    R, c, RI, IO, Mm, rhs, rows, bias, rp, Pd, Pb, d, MP, F, G, MG, xi_dot, Lc, z = work
+    # Scalars, not scratch arrays, for everything a leg reads: stores to memory that might alias
+    # the output arrays kept LLVM from overlapping the legs (this evaluation took 0.7–1 µs).
+    R, RI, IO, Mm, rhs, rows, bias, Pb, MP, F, G, MG, xi_dot, Lc, z = work
+    bad = 0.0
     for i in range(13):
-        if not math.isfinite(y[i]):
-            info[0] = -1
-            return STATUS_NOT_FINITE
+        bad += y[i] * 0.0  # NaN if any entry is NaN or ±inf
+    if bad != 0.0 or bad != bad:
+        info[0] = -1
+        return STATUS_NOT_FINITE
     qw, qx, qy, qz = y[3], y[4], y[5], y[6]
     qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-    R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
-    R[0, 1] = 2 * (qx * qy - qw * qz)
-    R[0, 2] = 2 * (qx * qz + qw * qy)
-    R[1, 0] = 2 * (qx * qy + qw * qz)
-    R[1, 1] = 1 - 2 * (qx * qx + qz * qz)
-    R[1, 2] = 2 * (qy * qz - qw * qx)
-    R[2, 0] = 2 * (qx * qz - qw * qy)
-    R[2, 1] = 2 * (qy * qz + qw * qx)
-    R[2, 2] = 1 - 2 * (qx * qx + qy * qy)
-    v = y[7:10]
-    w = y[10:13]
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    px, py, pz = y[0], y[1], y[2]
+    v0, v1, v2 = y[7], y[8], y[9]
+    w0, w1, w2 = y[10], y[11], y[12]
     m = prm[P_MASS]
     gz = -prm[P_GRAVITY]
 
     # c = R c_b, I_O = R I_b Rᵀ
-    for r in range(3):
-        c[r] = R[r, 0] * prm[P_COM] + R[r, 1] * prm[P_COM + 1] + R[r, 2] * prm[P_COM + 2]
+    cb0, cb1, cb2 = prm[P_COM], prm[P_COM + 1], prm[P_COM + 2]
+    c0 = r00 * cb0 + r01 * cb1 + r02 * cb2
+    c1 = r10 * cb0 + r11 * cb1 + r12 * cb2
+    c2 = r20 * cb0 + r21 * cb1 + r22 * cb2
+    R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02
+    R[1, 0], R[1, 1], R[1, 2] = r10, r11, r12
+    R[2, 0], R[2, 1], R[2, 2] = r20, r21, r22
     for r in range(3):
         for k in range(3):
             RI[r, k] = R[r, 0] * inertia_body[0, k] + R[r, 1] * inertia_body[1, k] + R[r, 2] * inertia_body[2, k]
@@ -185,58 +195,70 @@ def _evaluate(
         for k in range(3):
             Mm[3 + r, 3 + k] = IO[r, k]
     # m[c]× lower-left, −m[c]× upper-right
-    Mm[3, 1] = -m * c[2]
-    Mm[3, 2] = m * c[1]
-    Mm[4, 0] = m * c[2]
-    Mm[4, 2] = -m * c[0]
-    Mm[5, 0] = -m * c[1]
-    Mm[5, 1] = m * c[0]
+    Mm[3, 1] = -m * c2
+    Mm[3, 2] = m * c1
+    Mm[4, 0] = m * c2
+    Mm[4, 2] = -m * c0
+    Mm[5, 0] = -m * c1
+    Mm[5, 1] = m * c0
     for r in range(3):
         for k in range(3):
             Mm[r, 3 + k] = Mm[3 + k, r]
 
     # rhs = [m g − m ω×(ω×c), m c×g − ω×I_O ω] + W_ext
-    wc0 = w[1] * c[2] - w[2] * c[1]
-    wc1 = w[2] * c[0] - w[0] * c[2]
-    wc2 = w[0] * c[1] - w[1] * c[0]
-    Iw0 = IO[0, 0] * w[0] + IO[0, 1] * w[1] + IO[0, 2] * w[2]
-    Iw1 = IO[1, 0] * w[0] + IO[1, 1] * w[1] + IO[1, 2] * w[2]
-    Iw2 = IO[2, 0] * w[0] + IO[2, 1] * w[1] + IO[2, 2] * w[2]
-    rhs[0] = -m * (w[1] * wc2 - w[2] * wc1)
-    rhs[1] = -m * (w[2] * wc0 - w[0] * wc2)
-    rhs[2] = m * gz - m * (w[0] * wc1 - w[1] * wc0)
-    rhs[3] = m * (c[1] * gz) - (w[1] * Iw2 - w[2] * Iw1)
-    rhs[4] = m * (-c[0] * gz) - (w[2] * Iw0 - w[0] * Iw2)
-    rhs[5] = -(w[0] * Iw1 - w[1] * Iw0)
+    wc0 = w1 * c2 - w2 * c1
+    wc1 = w2 * c0 - w0 * c2
+    wc2 = w0 * c1 - w1 * c0
+    Iw0 = IO[0, 0] * w0 + IO[0, 1] * w1 + IO[0, 2] * w2
+    Iw1 = IO[1, 0] * w0 + IO[1, 1] * w1 + IO[1, 2] * w2
+    Iw2 = IO[2, 0] * w0 + IO[2, 1] * w1 + IO[2, 2] * w2
+    h0 = -m * (w1 * wc2 - w2 * wc1)
+    h1 = -m * (w2 * wc0 - w0 * wc2)
+    h2 = m * gz - m * (w0 * wc1 - w1 * wc0)
+    h3 = m * (c1 * gz) - (w1 * Iw2 - w2 * Iw1)
+    h4 = m * (-c0 * gz) - (w2 * Iw0 - w0 * Iw2)
+    h5 = -(w0 * Iw1 - w1 * Iw0)
 
     # External wrench: constant part plus a force along a body axis (probe contact).
     mag = wrench[9]
     if wrench[10] != 0.0:
         mag += wrench[10] * math.sin(wrench[11] * t + wrench[12])
-    for r in range(3):
-        rhs[r] += wrench[r] + mag * (R[r, 0] * wrench[6] + R[r, 1] * wrench[7] + R[r, 2] * wrench[8])
-        rhs[3 + r] += wrench[3 + r]
+    ax0, ax1, ax2 = wrench[6], wrench[7], wrench[8]
+    h0 += wrench[0] + mag * (r00 * ax0 + r01 * ax1 + r02 * ax2)
+    h1 += wrench[1] + mag * (r10 * ax0 + r11 * ax1 + r12 * ax2)
+    h2 += wrench[2] + mag * (r20 * ax0 + r21 * ax1 + r22 * ax2)
+    h3 += wrench[3]
+    h4 += wrench[4]
+    h5 += wrench[5]
 
     rotary = prm[P_ROTARY] > 0.5
+    mu = prm[P_LEG_MU]
+    ml = prm[P_LEG_ML]
+    leg_masses = (mu > 0.0 or ml > 0.0) and not rotary
+    r_m = prm[P_ARM]
+    S = prm[P_ROD]
     for i in range(6):
-        for r in range(3):
-            rp[r] = R[r, 0] * anchors[i, 0] + R[r, 1] * anchors[i, 1] + R[r, 2] * anchors[i, 2]
-        wr0 = w[1] * rp[2] - w[2] * rp[1]
-        wr1 = w[2] * rp[0] - w[0] * rp[2]
-        wr2 = w[0] * rp[1] - w[1] * rp[0]
-        Pd[0] = v[0] + wr0
-        Pd[1] = v[1] + wr1
-        Pd[2] = v[2] + wr2
-        Pb[0] = w[1] * wr2 - w[2] * wr1
-        Pb[1] = w[2] * wr0 - w[0] * wr2
-        Pb[2] = w[0] * wr1 - w[1] * wr0
-        for r in range(3):
-            d[r] = y[r] + rp[r] - base[i, r]
+        a0, a1, a2 = anchors[i, 0], anchors[i, 1], anchors[i, 2]
+        rp0 = r00 * a0 + r01 * a1 + r02 * a2
+        rp1 = r10 * a0 + r11 * a1 + r12 * a2
+        rp2 = r20 * a0 + r21 * a1 + r22 * a2
+        wr0 = w1 * rp2 - w2 * rp1
+        wr1 = w2 * rp0 - w0 * rp2
+        wr2 = w0 * rp1 - w1 * rp0
+        Pd0 = v0 + wr0
+        Pd1 = v1 + wr1
+        Pd2 = v2 + wr2
+        Pb0 = w1 * wr2 - w2 * wr1
+        Pb1 = w2 * wr0 - w0 * wr2
+        Pb2 = w0 * wr1 - w1 * wr0
+        d0 = px + rp0 - base[i, 0]
+        d1 = py + rp1 - base[i, 1]
+        d2 = pz + rp2 - base[i, 2]
         dist_i = dist[0, i]
         if dist[1, i] != 0.0:
             dist_i += dist[1, i] * math.sin(dist[2, i] * t + dist[3, i])
         if not rotary:
-            length = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if length < prm[P_LMIN]:
                 info[0] = i
                 return STATUS_LEG_SHORT
@@ -244,31 +266,24 @@ def _evaluate(
                 info[0] = i
                 return STATUS_LEG_LONG
             inv_l = 1.0 / length  # one division, then products: divisions dominate this loop
-            u0, u1, u2 = d[0] * inv_l, d[1] * inv_l, d[2] * inv_l
-            rows[i, 0] = u0
-            rows[i, 1] = u1
-            rows[i, 2] = u2
-            rows[i, 3] = rp[1] * u2 - rp[2] * u1
-            rows[i, 4] = rp[2] * u0 - rp[0] * u2
-            rows[i, 5] = rp[0] * u1 - rp[1] * u0
-            l_dot = u0 * Pd[0] + u1 * Pd[1] + u2 * Pd[2]
+            u0, u1, u2 = d0 * inv_l, d1 * inv_l, d2 * inv_l
+            j0, j1, j2 = u0, u1, u2
+            j3 = rp1 * u2 - rp2 * u1
+            j4 = rp2 * u0 - rp0 * u2
+            j5 = rp0 * u1 - rp1 * u0
+            l_dot = u0 * Pd0 + u1 * Pd1 + u2 * Pd2
             tau = efforts[i] if mode == 1 else 0.0
-            tau_out[i] = tau
             f = tau + dist_i
-            for k in range(6):
-                rhs[k] += rows[i, k] * f
-            pd2 = Pd[0] * Pd[0] + Pd[1] * Pd[1] + Pd[2] * Pd[2]
-            bias[i] = (pd2 - l_dot * l_dot) * inv_l + u0 * Pb[0] + u1 * Pb[1] + u2 * Pb[2]
-            q[i] = length
-            q_dot[i] = l_dot
-            mu = prm[P_LEG_MU]
-            ml = prm[P_LEG_ML]
-            if mu > 0.0 or ml > 0.0:
+            pd2 = Pd0 * Pd0 + Pd1 * Pd1 + Pd2 * Pd2
+            bias_i = (pd2 - l_dot * l_dot) * inv_l + u0 * Pb0 + u1 * Pb1 + u2 * Pb2
+            q_i = length
+            qd_i = l_dot
+            if leg_masses:
                 Lu = prm[P_LEG_LU]
                 Ll = prm[P_LEG_LL]
-                ud0 = (Pd[0] - u0 * l_dot) / length
-                ud1 = (Pd[1] - u1 * l_dot) / length
-                ud2 = (Pd[2] - u2 * l_dot) / length
+                ud0 = (Pd0 - u0 * l_dot) / length
+                ud1 = (Pd1 - u1 * l_dot) / length
+                ud2 = (Pd2 - u2 * l_dot) / length
                 Jl = ml * Ll * Ll + mu * (length - Lu) ** 2 + prm[P_LEG_IT]
                 Jp = 2.0 * mu * (length - Lu)
                 ud2s = ud0 * ud0 + ud1 * ud1 + ud2 * ud2
@@ -279,6 +294,7 @@ def _evaluate(
                 uu = (u0, u1, u2)
                 ud = (ud0, ud1, ud2)
                 gv = (0.0, 0.0, gz)
+                Pb[0], Pb[1], Pb[2] = Pb0, Pb1, Pb2
                 aJ = Jl / (length * length)
                 for r in range(3):
                     for k in range(3):
@@ -288,22 +304,22 @@ def _evaluate(
                     Fg = mu * gu * uu[r] + wl * (gv[r] - gu * uu[r])
                     F[r] = Fg - cP - (MP[r, 0] * Pb[0] + MP[r, 1] * Pb[1] + MP[r, 2] * Pb[2])
                 # G = [I, −[rp]×]: Gᵀ F = [F, rp × F]; Gᵀ M_P G assembled blockwise.
-                rhs[0] += F[0]
-                rhs[1] += F[1]
-                rhs[2] += F[2]
-                rhs[3] += rp[1] * F[2] - rp[2] * F[1]
-                rhs[4] += rp[2] * F[0] - rp[0] * F[2]
-                rhs[5] += rp[0] * F[1] - rp[1] * F[0]
+                h0 += F[0]
+                h1 += F[1]
+                h2 += F[2]
+                h3 += rp1 * F[2] - rp2 * F[1]
+                h4 += rp2 * F[0] - rp0 * F[2]
+                h5 += rp0 * F[1] - rp1 * F[0]
                 G[:, :] = 0.0
                 G[0, 0] = 1.0
                 G[1, 1] = 1.0
                 G[2, 2] = 1.0
-                G[0, 4] = rp[2]
-                G[0, 5] = -rp[1]
-                G[1, 3] = -rp[2]
-                G[1, 5] = rp[0]
-                G[2, 3] = rp[1]
-                G[2, 4] = -rp[0]
+                G[0, 4] = rp2
+                G[0, 5] = -rp1
+                G[1, 3] = -rp2
+                G[1, 5] = rp0
+                G[2, 3] = rp1
+                G[2, 4] = -rp0
                 for r in range(3):
                     for k in range(6):
                         MG[r, k] = MP[r, 0] * G[0, k] + MP[r, 1] * G[1, k] + MP[r, 2] * G[2, k]
@@ -311,12 +327,10 @@ def _evaluate(
                     for k in range(6):
                         Mm[r, k] += G[0, r] * MG[0, k] + G[1, r] * MG[1, k] + G[2, r] * MG[2, k]
         else:
-            r_m = prm[P_ARM]
-            S = prm[P_ROD]
-            L = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - S * S + r_m * r_m
+            L = d0 * d0 + d1 * d1 + d2 * d2 - S * S + r_m * r_m
             cb, sb = beta[0, i], beta[1, i]
-            Mc = 2.0 * r_m * d[2]
-            Nc = 2.0 * r_m * (cb * d[0] + sb * d[1])
+            Mc = 2.0 * r_m * d2
+            Nc = 2.0 * r_m * (cb * d0 + sb * d1)
             Kc = math.sqrt(Mc * Mc + Nc * Nc)
             inv_k = 1.0 / Kc
             ratio = L * inv_k
@@ -330,9 +344,9 @@ def _evaluate(
             ca = (root * Mc + ratio * Nc) * inv_k
             sa = (ratio * Mc - root * Nc) * inv_k
             alpha = math.atan2(sa, ca)
-            n0 = d[0] - r_m * ca * cb
-            n1 = d[1] - r_m * ca * sb
-            n2 = d[2] - r_m * sa
+            n0 = d0 - r_m * ca * cb
+            n1 = d1 - r_m * ca * sb
+            n2 = d2 - r_m * sa
             t0, t1, t2 = -r_m * sa * cb, -r_m * sa * sb, r_m * ca
             nt = n0 * t0 + n1 * t1 + n2 * t2
             nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
@@ -340,20 +354,18 @@ def _evaluate(
                 info[0] = i
                 return STATUS_SERVO_SINGULAR
             inv_nt = 1.0 / nt
-            rows[i, 0] = n0 * inv_nt
-            rows[i, 1] = n1 * inv_nt
-            rows[i, 2] = n2 * inv_nt
-            rows[i, 3] = (rp[1] * n2 - rp[2] * n1) * inv_nt
-            rows[i, 4] = (rp[2] * n0 - rp[0] * n2) * inv_nt
-            rows[i, 5] = (rp[0] * n1 - rp[1] * n0) * inv_nt
-            a_dot = (n0 * Pd[0] + n1 * Pd[1] + n2 * Pd[2]) * inv_nt
-            nd0, nd1, nd2 = Pd[0] - t0 * a_dot, Pd[1] - t1 * a_dot, Pd[2] - t2 * a_dot
+            j0 = n0 * inv_nt
+            j1 = n1 * inv_nt
+            j2 = n2 * inv_nt
+            j3 = (rp1 * n2 - rp2 * n1) * inv_nt
+            j4 = (rp2 * n0 - rp0 * n2) * inv_nt
+            j5 = (rp0 * n1 - rp1 * n0) * inv_nt
+            a_dot = (n0 * Pd0 + n1 * Pd1 + n2 * Pd2) * inv_nt
+            nd0, nd1, nd2 = Pd0 - t0 * a_dot, Pd1 - t1 * a_dot, Pd2 - t2 * a_dot
             ntp = -r_m * (n0 * ca * cb + n1 * ca * sb + n2 * sa)
-            bias[i] = (
-                nd0 * nd0 + nd1 * nd1 + nd2 * nd2 + n0 * Pb[0] + n1 * Pb[1] + n2 * Pb[2] - ntp * a_dot**2
-            ) * inv_nt
-            q[i] = alpha
-            q_dot[i] = a_dot
+            bias_i = (nd0 * nd0 + nd1 * nd1 + nd2 * nd2 + n0 * Pb0 + n1 * Pb1 + n2 * Pb2 - ntp * a_dot**2) * inv_nt
+            q_i = alpha
+            qd_i = a_dot
             if mode == 2:
                 tau = _servo_torque(
                     alpha, a_dot, targets[i], servo[S_K, i], servo[S_C, i], servo[S_DEADBAND, i],
@@ -363,25 +375,58 @@ def _evaluate(
                 tau = efforts[i]
             else:
                 tau = 0.0
-            tau_out[i] = tau
             Ia = servo[S_ARM_INERTIA, i]
-            f = tau + dist_i - Ia * bias[i]
-            for k in range(6):
-                rhs[k] += rows[i, k] * f
-                ik = Ia * rows[i, k]
-                for j in range(k + 1):  # the Cholesky solve reads the lower triangle only
-                    Mm[k, j] += ik * rows[i, j]
+            f = tau + dist_i - Ia * bias_i
+            # the Cholesky solve reads the lower triangle only
+            Mm[0, 0] += Ia * j0 * j0
+            Mm[1, 0] += Ia * j1 * j0
+            Mm[1, 1] += Ia * j1 * j1
+            Mm[2, 0] += Ia * j2 * j0
+            Mm[2, 1] += Ia * j2 * j1
+            Mm[2, 2] += Ia * j2 * j2
+            Mm[3, 0] += Ia * j3 * j0
+            Mm[3, 1] += Ia * j3 * j1
+            Mm[3, 2] += Ia * j3 * j2
+            Mm[3, 3] += Ia * j3 * j3
+            Mm[4, 0] += Ia * j4 * j0
+            Mm[4, 1] += Ia * j4 * j1
+            Mm[4, 2] += Ia * j4 * j2
+            Mm[4, 3] += Ia * j4 * j3
+            Mm[4, 4] += Ia * j4 * j4
+            Mm[5, 0] += Ia * j5 * j0
+            Mm[5, 1] += Ia * j5 * j1
+            Mm[5, 2] += Ia * j5 * j2
+            Mm[5, 3] += Ia * j5 * j3
+            Mm[5, 4] += Ia * j5 * j4
+            Mm[5, 5] += Ia * j5 * j5
+        h0 += j0 * f
+        h1 += j1 * f
+        h2 += j2 * f
+        h3 += j3 * f
+        h4 += j4 * f
+        h5 += j5 * f
+        rows[i, 0] = j0
+        rows[i, 1] = j1
+        rows[i, 2] = j2
+        rows[i, 3] = j3
+        rows[i, 4] = j4
+        rows[i, 5] = j5
+        bias[i] = bias_i
+        q[i] = q_i
+        q_dot[i] = qd_i
+        tau_out[i] = tau
+    rhs[0], rhs[1], rhs[2], rhs[3], rhs[4], rhs[5] = h0, h1, h2, h3, h4, h5
 
     if not _solve_spd6(Mm, rhs, xi_dot, Lc, z):
         info[0] = -1
         return STATUS_NOT_FINITE
-    y_dot[0] = v[0]
-    y_dot[1] = v[1]
-    y_dot[2] = v[2]
-    y_dot[3] = -0.5 * (w[0] * y[4] + w[1] * y[5] + w[2] * y[6])
-    y_dot[4] = 0.5 * (y[3] * w[0] + w[1] * y[6] - w[2] * y[5])
-    y_dot[5] = 0.5 * (y[3] * w[1] + w[2] * y[4] - w[0] * y[6])
-    y_dot[6] = 0.5 * (y[3] * w[2] + w[0] * y[5] - w[1] * y[4])
+    y_dot[0] = v0
+    y_dot[1] = v1
+    y_dot[2] = v2
+    y_dot[3] = -0.5 * (w0 * y[4] + w1 * y[5] + w2 * y[6])
+    y_dot[4] = 0.5 * (y[3] * w0 + w1 * y[6] - w2 * y[5])
+    y_dot[5] = 0.5 * (y[3] * w1 + w2 * y[4] - w0 * y[6])
+    y_dot[6] = 0.5 * (y[3] * w2 + w0 * y[5] - w1 * y[4])
     for k in range(6):
         y_dot[7 + k] = xi_dot[k]
     for i in range(6):
@@ -397,16 +442,12 @@ def scratch():  # pragma: no cover - compiled
     """Scratch arrays for :func:`_evaluate`, allocated once per call of :func:`integrate`."""
     return (
         np.empty((3, 3)),
-        np.empty(3),
         np.empty((3, 3)),
         np.empty((3, 3)),
         np.empty((6, 6)),
         np.empty(6),
         np.empty((6, 6)),
         np.empty(6),
-        np.empty(3),
-        np.empty(3),
-        np.empty(3),
         np.empty(3),
         np.empty((3, 3)),
         np.empty(3),

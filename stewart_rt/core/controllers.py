@@ -127,18 +127,22 @@ def control_step_kernel(
     ``adapt`` = (γ, m_max, ticks). Returns 0 normally, 1 if the effort saturated, -1 if J_x was
     singular (effort = 0).
     """
-    A = np.empty((6, 6))
-    H = np.empty((6, 6))
-    B = np.empty(6)
+    # Two allocations, not fifteen: each costs about as much as a 6-vector loop here.
+    mats = np.empty((4 if mode == 5 else 2, 6, 6))
+    vecs = np.empty((12, 6))
+    A = mats[0]
+    H = mats[1]
+    B = vecs[0]
     if not actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts, A, H, B):
         for i in range(6):
             out[i] = 0.0
         return -1
-    y = np.zeros(6)  # per-kg payload regressor along the reference (mode 5)
+    y = vecs[1]  # per-kg payload regressor along the reference (mode 5)
+    y[:] = 0.0
     if mode == 5:
-        A1 = np.empty((6, 6))
-        H1 = np.empty((6, 6))
-        B1 = np.empty(6)
+        A1 = mats[2]
+        H1 = mats[3]
+        B1 = vecs[2]
         actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts_unit, A1, H1, B1)
         mh = st[_MHAT, 0]
         for i in range(6):
@@ -149,15 +153,15 @@ def control_step_kernel(
                 H[i, j] += mh * H1[i, j]
             B[i] += mh * B1[i]
     alpha = 1.0 - math.exp(-2.0 * math.pi * vel_hz * dt) if vel_hz > 0.0 else 1.0
-    acc = np.empty(6)  # acceleration-unit terms multiplied by A
-    pdf = np.empty(6)  # PD+ force-unit terms
-    e_int_new = np.empty(6)
-    sigma_new = np.empty(6)
-    w_new = np.empty(6)
-    qd_ = np.empty(6)
-    qd_dot = np.empty(6)
-    q_use = np.empty(6)
-    v_use = np.empty(6)
+    acc = vecs[3]  # acceleration-unit terms multiplied by A
+    pdf = vecs[4]  # PD+ force-unit terms
+    e_int_new = vecs[5]
+    sigma_new = vecs[6]
+    w_new = vecs[7]
+    qd_ = vecs[8]
+    qd_dot = vecs[9]
+    q_use = vecs[10]
+    v_use = vecs[11]
     h = adapt[2] * dt if mode == 5 else 0.0  # prediction horizon, s
     for i in range(6):
         raw = (q_meas[i] - st[_Q_PREV, i]) / dt

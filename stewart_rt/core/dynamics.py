@@ -119,9 +119,9 @@ def model_constants(platform: Platform, gravity_m_s2: float = GRAVITY_M_S2) -> n
 
 
 @njit(cache=True)
-def invert6(Jm, out):  # pragma: no cover - compiled; covered through actuator_model_kernel tests
-    """out = Jm⁻¹ by Gauss–Jordan with partial pivoting; returns False if singular."""
-    a = np.empty((6, 12))
+def invert6_with(Jm, out, a):  # pragma: no cover - compiled; covered through actuator_model_kernel tests
+    """out = Jm⁻¹ by Gauss–Jordan with partial pivoting on the caller's (6, 12) tableau ``a``;
+    returns False if singular."""
     for i in range(6):
         for j in range(6):
             a[i, j] = Jm[i, j]
@@ -141,13 +141,13 @@ def invert6(Jm, out):  # pragma: no cover - compiled; covered through actuator_m
                 a[c, j] = a[p, j]
                 a[p, j] = tmp
         inv_piv = 1.0 / a[c, c]
-        for j in range(12):
+        for j in range(c, 12):  # columns left of c are already zero in row c
             a[c, j] *= inv_piv
         for r in range(6):
             if r != c:
                 f = a[r, c]
                 if f != 0.0:
-                    for j in range(12):
+                    for j in range(c, 12):
                         a[r, j] -= f * a[c, j]
     for i in range(6):
         for j in range(6):
@@ -156,13 +156,38 @@ def invert6(Jm, out):  # pragma: no cover - compiled; covered through actuator_m
 
 
 @njit(cache=True)
+def invert6(Jm, out):  # pragma: no cover - compiled; covered through actuator_model_kernel tests
+    """out = Jm⁻¹ by Gauss–Jordan with partial pivoting; returns False if singular."""
+    return invert6_with(Jm, out, np.empty((6, 12)))
+
+
+@njit(cache=True)
 def actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts, A, H, B):  # pragma: no cover - compiled
-    """Compiled :func:`actuator_space_model` given J_x and J̇_x. Writes A, H, B; False if J_x singular."""
+    """Compiled :func:`actuator_space_model` given J_x and J̇_x. Writes A, H, B; False if J_x singular.
+
+    Hand-written products on one scratch allocation: numpy's ``@`` on 3×3 and 6×6 operands
+    costs a BLAS call and an allocation each, which made this kernel 2 µs a tick. M's block
+    structure (m·I, Tᵀ I_w T) and C's (zero but the rotational block) are used directly.
+    """
     m, g = consts[0], consts[4]
     cr, sr = math.cos(pose[3]), math.sin(pose[3])
     cp, sp = math.cos(pose[4]), math.sin(pose[4])
     cy, sy = math.cos(pose[5]), math.sin(pose[5])
-    R = np.empty((3, 3))
+    work = np.empty((4, 6, 12))
+    tab = work[0]  # Gauss–Jordan tableau
+    Ji = work[1]  # columns 0..5: J_x⁻¹; 6..11: M J_x⁻¹
+    Q = work[2]  # columns 0..5: C − M J_x⁻¹ J̇_x; 6..11: Q J_x⁻¹
+    small = work[3]  # 3×3 blocks: R, T, Ṫ, I_w (rows 0..2), I_w T, M_r, C_r, scratch (rows 3..5)
+    if not invert6_with(Jx, Ji, tab):
+        return False
+    R = small[0:3, 0:3]
+    T = small[0:3, 3:6]
+    Td = small[0:3, 6:9]
+    Iw = small[0:3, 9:12]
+    IwT = small[3:6, 0:3]
+    Mr = small[3:6, 3:6]
+    Cr = small[3:6, 6:9]
+    X = small[3:6, 9:12]
     R[0, 0] = cy * cp
     R[0, 1] = cy * sp * sr - sy * cr
     R[0, 2] = cy * sp * cr + sy * sr
@@ -173,21 +198,25 @@ def actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts, A, H, B):  # prag
     R[2, 1] = cp * sr
     R[2, 2] = cp * cr
     dp, dy = pose_rate[4], pose_rate[5]
-    T = np.zeros((3, 3))
     T[0, 0] = cp * cy
     T[0, 1] = -sy
+    T[0, 2] = 0.0
     T[1, 0] = cp * sy
     T[1, 1] = cy
+    T[1, 2] = 0.0
     T[2, 0] = -sp
+    T[2, 1] = 0.0
     T[2, 2] = 1.0
-    Td = np.zeros((3, 3))
     Td[0, 0] = -sp * dp * cy - cp * sy * dy
     Td[0, 1] = -cy * dy
+    Td[0, 2] = 0.0
     Td[1, 0] = -sp * dp * sy + cp * cy * dy
     Td[1, 1] = -sy * dy
+    Td[1, 2] = 0.0
     Td[2, 0] = -cp * dp
+    Td[2, 1] = 0.0
+    Td[2, 2] = 0.0
     # I_w = R diag(I) Rᵀ
-    Iw = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             acc = 0.0
@@ -197,33 +226,54 @@ def actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts, A, H, B):  # prag
     w0 = T[0, 0] * pose_rate[3] + T[0, 1] * dp
     w1 = T[1, 0] * pose_rate[3] + T[1, 1] * dp
     w2 = T[2, 0] * pose_rate[3] + dy
-    IwT = Iw @ T
-    # [ω]× I_w T
-    WIT = np.empty((3, 3))
-    for j in range(3):
-        WIT[0, j] = -w2 * IwT[1, j] + w1 * IwT[2, j]
-        WIT[1, j] = w2 * IwT[0, j] - w0 * IwT[2, j]
-        WIT[2, j] = -w1 * IwT[0, j] + w0 * IwT[1, j]
-    Mr = T.T @ IwT
-    Cr = T.T @ (Iw @ Td + WIT)
-    M = np.zeros((6, 6))
-    C = np.zeros((6, 6))
     for i in range(3):
-        M[i, i] = m
         for j in range(3):
-            M[3 + i, 3 + j] = Mr[i, j]
-            C[3 + i, 3 + j] = Cr[i, j]
-    Ji = np.empty((6, 6))
-    if not invert6(Jx, Ji):
-        return False
-    MJi = M @ Ji
-    Ah = Ji.T @ MJi
-    Hh = Ji.T @ ((C - MJi @ Jx_dot) @ Ji)
+            IwT[i, j] = Iw[i, 0] * T[0, j] + Iw[i, 1] * T[1, j] + Iw[i, 2] * T[2, j]
+    # X = I_w Ṫ + [ω]× I_w T
+    for j in range(3):
+        for i in range(3):
+            X[i, j] = Iw[i, 0] * Td[0, j] + Iw[i, 1] * Td[1, j] + Iw[i, 2] * Td[2, j]
+        X[0, j] += -w2 * IwT[1, j] + w1 * IwT[2, j]
+        X[1, j] += w2 * IwT[0, j] - w0 * IwT[2, j]
+        X[2, j] += -w1 * IwT[0, j] + w0 * IwT[1, j]
+    # M_r = Tᵀ I_w T, C_r = Tᵀ X
+    for i in range(3):
+        for j in range(3):
+            Mr[i, j] = T[0, i] * IwT[0, j] + T[1, i] * IwT[1, j] + T[2, i] * IwT[2, j]
+            Cr[i, j] = T[0, i] * X[0, j] + T[1, i] * X[1, j] + T[2, i] * X[2, j]
+    # M J⁻¹: rows 0..2 are m J⁻¹, rows 3..5 are M_r J⁻¹[3:6]
+    for j in range(6):
+        for i in range(3):
+            Ji[i, 6 + j] = m * Ji[i, j]
+            Ji[3 + i, 6 + j] = Mr[i, 0] * Ji[3, j] + Mr[i, 1] * Ji[4, j] + Mr[i, 2] * Ji[5, j]
+    # Q = C − (M J⁻¹) J̇_x
     for i in range(6):
-        B[i] = Ji[2, i] * m * g
         for j in range(6):
-            A[i, j] = Ah[i, j]
-            H[i, j] = Hh[i, j]
+            acc = 0.0
+            for k in range(6):
+                acc += Ji[i, 6 + k] * Jx_dot[k, j]
+            Q[i, j] = -acc
+    for i in range(3):
+        for j in range(3):
+            Q[3 + i, 3 + j] += Cr[i, j]
+    # Q J⁻¹
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += Q[i, k] * Ji[k, j]
+            Q[i, 6 + j] = acc
+    # A = J⁻ᵀ (M J⁻¹), H = J⁻ᵀ (Q J⁻¹), B = J⁻ᵀ G
+    for i in range(6):
+        for j in range(6):
+            a = 0.0
+            h = 0.0
+            for k in range(6):
+                a += Ji[k, i] * Ji[k, 6 + j]
+                h += Ji[k, i] * Q[k, 6 + j]
+            A[i, j] = a
+            H[i, j] = h
+        B[i] = Ji[2, i] * m * g
         A[i, i] += consts[5]
         H[i, i] += consts[6]
     return True
