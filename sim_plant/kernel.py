@@ -417,9 +417,45 @@ def _evaluate(
         tau_out[i] = tau
     rhs[0], rhs[1], rhs[2], rhs[3], rhs[4], rhs[5] = h0, h1, h2, h3, h4, h5
 
-    if not _solve_spd6(Mm, rhs, xi_dot, Lc, z):
-        info[0] = -1
-        return STATUS_NOT_FINITE
+    if rotary or leg_masses:
+        if not _solve_spd6(Mm, rhs, xi_dot, Lc, z):
+            info[0] = -1
+            return STATUS_NOT_FINITE
+    else:
+        # Force legs alone leave M = [[m I, Lᵀ], [L, I_O]] with L = m[c]×: eliminate the
+        # translation and solve the 3×3 Schur complement S = I_O − m(|c|² I − c cᵀ) for ω̇
+        # (a quarter of the 6×6 Cholesky's cost), then v̇ = b_t/m + c × ω̇.
+        cc = c0 * c0 + c1 * c1 + c2 * c2
+        s00 = IO[0, 0] - m * (cc - c0 * c0)
+        s11 = IO[1, 1] - m * (cc - c1 * c1)
+        s22 = IO[2, 2] - m * (cc - c2 * c2)
+        s01 = IO[0, 1] + m * c0 * c1
+        s02 = IO[0, 2] + m * c0 * c2
+        s12 = IO[1, 2] + m * c1 * c2
+        b0 = h3 - (c1 * h2 - c2 * h1)
+        b1 = h4 - (c2 * h0 - c0 * h2)
+        b2 = h5 - (c0 * h1 - c1 * h0)
+        a00 = s11 * s22 - s12 * s12
+        a01 = s02 * s12 - s01 * s22
+        a02 = s01 * s12 - s02 * s11
+        det = s00 * a00 + s01 * a01 + s02 * a02
+        if not (det > 0.0 and s00 > 0.0):
+            info[0] = -1
+            return STATUS_NOT_FINITE
+        inv_det = 1.0 / det
+        a11 = s00 * s22 - s02 * s02
+        a12 = s01 * s02 - s00 * s12
+        a22 = s00 * s11 - s01 * s01
+        wd0 = (a00 * b0 + a01 * b1 + a02 * b2) * inv_det
+        wd1 = (a01 * b0 + a11 * b1 + a12 * b2) * inv_det
+        wd2 = (a02 * b0 + a12 * b1 + a22 * b2) * inv_det
+        inv_m = 1.0 / m
+        xi_dot[0] = h0 * inv_m + (c1 * wd2 - c2 * wd1)
+        xi_dot[1] = h1 * inv_m + (c2 * wd0 - c0 * wd2)
+        xi_dot[2] = h2 * inv_m + (c0 * wd1 - c1 * wd0)
+        xi_dot[3] = wd0
+        xi_dot[4] = wd1
+        xi_dot[5] = wd2
     y_dot[0] = v0
     y_dot[1] = v1
     y_dot[2] = v2

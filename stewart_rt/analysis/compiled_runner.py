@@ -2,12 +2,14 @@
 
 One call of :func:`closed_loop_kernel` runs every tick of a run without returning to Python:
 
-    reference row k → sensors (latency, noise, quantisation) → controller (control_step_kernel)
+    reference row k → sensors (latency, noise, quantisation) → controller (control_law_kernel)
     → servo command α_base + τ/k (α_d or α_meas) and eq. 2.51 pulses (rotary) or leg forces (prismatic)
     → plant RK4 sub-steps (sim_plant.kernel.integrate_with)
 
-It is the same arithmetic as the Python loop, call for call: the same controller kernel on the
-same state, the same pulse kernel, the same plant integrator, and the sensor noise drawn from the
+It is the same arithmetic as the Python loop, call for call: the same controller kernels on the
+same state (the model of each reference row, which depends on the reference alone, computed
+once per table and shared by every run, :meth:`ReferenceTable.model`; the control law each
+tick), the same pulse kernel, the same plant integrator, and the sensor noise drawn from the
 same generator in the same order (``default_rng(seed)``, one 6-vector per reading). So the two
 runners agree to rounding (tests hold them to 1e-9 m on every scenario and controller); the
 Python loop stays the readable reference.
@@ -24,14 +26,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
 from sim_plant import kernel as plant_kernel
 from sim_plant.plant import KernelSnapshot, Plant, envelope_message
-from stewart_rt.core.controllers import Controller, control_step_kernel, make_controller
+from stewart_rt.core.controllers import Controller, control_law_kernel, control_model_kernel, make_controller
 from stewart_rt.core.gains import ControllerGains
 from stewart_rt.core.geometry import Platform
 from stewart_rt.core.kernels import CompiledPulses, pulses_kernel
@@ -66,6 +68,24 @@ class ReferenceTable:
     jacobian: np.ndarray
     jacobian_dot: np.ndarray
     reachable: np.ndarray  # (rows,) bool
+    # The controller's model along these references, per model constants (:meth:`model`).
+    models: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def model(self, mode: int, consts: np.ndarray, consts_unit: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The control model of every row, (rows, n, 6, 6), (rows, 2, 6) and (rows,) ok: it depends
+        on the reference only, so every run over this table shares one computation (a sweep's
+        runs differ in gains, plants and seeds, not in references)."""
+        adaptive = mode == 5
+        key = (adaptive, consts.tobytes(), consts_unit.tobytes() if adaptive else b"")
+        hit = self.models.get(key)
+        if hit is None:
+            mats = np.empty((self.rows, 4 if adaptive else 2, 6, 6))
+            vecs = np.empty((self.rows, 2, 6))
+            ok = np.empty(self.rows, dtype=np.bool_)
+            _model_table(mode, self.pose, self.pose_rate, self.jacobian, self.jacobian_dot, consts, consts_unit,
+                         mats, vecs, ok)  # fmt: skip
+            hit = self.models[key] = (mats, vecs, ok)
+        return hit
 
     @classmethod
     def from_references(cls, references: list[Reference]) -> ReferenceTable:
@@ -93,6 +113,13 @@ class ReferenceTable:
             self.q[k], self.qd[k], self.qdd[k], self.pose[k], self.pose_rate[k], self.jacobian[k],
             self.jacobian_dot[k], bool(self.reachable[k]),
         )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _model_table(mode, r_pose, r_rate, r_jx, r_jxd, consts, consts_unit, mats, vecs, ok):  # pragma: no cover
+    for k in range(r_pose.shape[0]):
+        ok[k] = control_model_kernel(mode, r_pose[k], r_rate[k], r_jx[k], r_jxd[k], consts, consts_unit, mats[k],
+                                     vecs[k])  # fmt: skip
 
 
 _TABLES: dict[int, tuple[list, ReferenceTable]] = {}  # id(list) → (the list, kept alive so its id stays its own; table)
@@ -239,8 +266,8 @@ def _step_plant(
 
 @njit(cache=True, nogil=True)
 def closed_loop_kernel(
-    r_q, r_qd, r_qdd, r_pose, r_rate, r_jx, r_jxd,
-    mode, consts, consts_unit, gains, vel_hz, pd_force, limit, adapt, st,
+    r_q, r_qd, r_qdd, m_mats, m_vecs, m_ok,
+    mode, gains, vel_hz, pd_force, limit, adapt, st,
     rotary, stiffness, about_ref, p_home, p_pw0, p_gain, p_min, p_max, p_res,
     io, params, params_payload, payload_time, payload_on, plant_mode, q0,
     dt, h, n_sub, delay_ticks, frac, h_frac, n_sub_frac,
@@ -320,9 +347,9 @@ def closed_loop_kernel(
                 x = np.rint(x / resolution) * resolution
             qm[i] = x
         # update
-        control_step_kernel(
-            mode, r_q[k], r_qd[k], r_qdd[k], r_pose[k], r_rate[k], r_jx[k], r_jxd[k], consts, consts_unit, qm, dt,
-            gains, vel_hz, pd_force, limit, adapt, st, u,
+        control_law_kernel(
+            mode, r_q[k], r_qd[k], r_qdd[k], m_ok[k], m_mats[k], m_vecs[k], qm, dt, gains, vel_hz, pd_force, limit,
+            adapt, st, u,
         )  # fmt: skip
         ok = True
         for i in range(6):
@@ -432,7 +459,8 @@ def run_case(
     dt = 1.0 / case.rate_hz
     rows = case.table.rows
     ctl = loop_controller(controller, case)
-    ctl_args = ctl.kernel_arguments()
+    mode, consts, consts_unit, *law_args = ctl.kernel_arguments()
+    m_mats, m_vecs, m_ok = case.table.model(mode, consts, consts_unit)
     n = rows if record else 0
     out = [np.full((n, 6), np.nan) for _ in range(8)]
     states = np.full((n, 13), np.nan)
@@ -444,8 +472,8 @@ def run_case(
     stiffness = float(platform.servo.stiffness_nm_per_rad) if rotary else 1.0
     t0 = time.perf_counter()
     closed_loop_kernel(
-        tb.q, tb.qd, tb.qdd, tb.pose, tb.pose_rate, tb.jacobian, tb.jacobian_dot,
-        *ctl_args,
+        tb.q, tb.qd, tb.qdd, m_mats, m_vecs, m_ok,
+        mode, *law_args,
         rotary, stiffness, ctl.commands_about_reference, home, pw0, gain, pmin, pmax, res,
         snap.io.copy(), snap.params, snap.params_payload, snap.payload_time_s, snap.payload_on, snap.mode,
         snap.actuator_positions,

@@ -96,6 +96,19 @@ def semi_implicit_super_twist(s, w, k1, k2, dt, alpha, gamma):  # pragma: no cov
 
 
 @njit(cache=True)
+def control_model_kernel(mode, pose, pose_rate, Jx, Jx_dot, consts, consts_unit, mats, vecs):  # pragma: no cover
+    """The model a control step uses along the reference (eq. 2.70, :func:`actuator_model_kernel`):
+    A, H into mats[0], mats[1] and B into vecs[0]; mode 5 adds the 1 kg payload's A₁, H₁, B₁ in
+    mats[2], mats[3], vecs[1]. It depends on the reference only, so a run over a fixed reference
+    table computes it once per row (stewart_rt.analysis.compiled_runner). False if J_x is singular."""
+    if not actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts, mats[0], mats[1], vecs[0]):
+        return False
+    if mode == 5:
+        actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts_unit, mats[2], mats[3], vecs[1])
+    return True
+
+
+@njit(cache=True)
 def control_step_kernel(
     mode,
     qd_in,
@@ -119,6 +132,38 @@ def control_step_kernel(
 ):  # pragma: no cover - compiled; covered through Controller tests
     """Model (A, H, B) + control law + saturation + anti-windup for one tick. Writes ``out``.
 
+    :func:`control_model_kernel` then :func:`control_law_kernel`; returns the law's code.
+    """
+    mats = np.empty((4 if mode == 5 else 2, 6, 6))
+    vecs = np.empty((2, 6))
+    ok = control_model_kernel(mode, pose, pose_rate, Jx, Jx_dot, consts, consts_unit, mats, vecs)
+    return control_law_kernel(
+        mode, qd_in, qd_dot_in, qd_ddot, ok, mats, vecs, q_meas, dt, gains, vel_hz, pd_force, limit, adapt, st, out
+    )
+
+
+@njit(cache=True)
+def control_law_kernel(
+    mode,
+    qd_in,
+    qd_dot_in,
+    qd_ddot,
+    model_ok,
+    mats,
+    vecs,
+    q_meas,
+    dt,
+    gains,
+    vel_hz,
+    pd_force,
+    limit,
+    adapt,
+    st,
+    out,
+):  # pragma: no cover - compiled; covered through Controller tests
+    """Control law + saturation + anti-windup for one tick on the model of
+    :func:`control_model_kernel` (``model_ok`` its result). Writes ``out``.
+
     Mode 5 (pb-sismc-ap) adds, around the mode-4 law: the model A_N + m̂ A_1 (and H, B) with the
     payload estimate m̂ (``consts_unit``: a 1 kg point mass at the origin, no inertia), the
     projected update m̂⁺ = clip(m̂ + dt γ yᵀσ, 0, m_max) with y = A_1 q̈_d + H_1 q̇_d + B_1 along
@@ -127,41 +172,43 @@ def control_step_kernel(
     ``adapt`` = (γ, m_max, ticks). Returns 0 normally, 1 if the effort saturated, -1 if J_x was
     singular (effort = 0).
     """
-    # Two allocations, not fifteen: each costs about as much as a 6-vector loop here.
-    mats = np.empty((4 if mode == 5 else 2, 6, 6))
-    vecs = np.empty((12, 6))
-    A = mats[0]
-    H = mats[1]
-    B = vecs[0]
-    if not actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts, A, H, B):
+    if not model_ok:
         for i in range(6):
             out[i] = 0.0
         return -1
-    y = vecs[1]  # per-kg payload regressor along the reference (mode 5)
+    work = np.empty((12, 6))  # one allocation for the law's vectors
+    y = work[0]  # per-kg payload regressor along the reference (mode 5)
     y[:] = 0.0
+    A = mats[0]
+    H = mats[1]
+    B = vecs[0]
     if mode == 5:
+        # the model plus m̂ times the payload's, in fresh arrays: ``mats`` may be a shared table row
+        adapted = np.empty((2, 6, 6))
+        A = adapted[0]
+        H = adapted[1]
+        B = work[1]
         A1 = mats[2]
         H1 = mats[3]
-        B1 = vecs[2]
-        actuator_model_kernel(pose, pose_rate, Jx, Jx_dot, consts_unit, A1, H1, B1)
+        B1 = vecs[1]
         mh = st[_MHAT, 0]
         for i in range(6):
             y[i] = B1[i]
+            B[i] = vecs[0, i] + mh * B1[i]
             for j in range(6):
                 y[i] += A1[i, j] * qd_ddot[j] + H1[i, j] * qd_dot_in[j]
-                A[i, j] += mh * A1[i, j]
-                H[i, j] += mh * H1[i, j]
-            B[i] += mh * B1[i]
+                A[i, j] = mats[0, i, j] + mh * A1[i, j]
+                H[i, j] = mats[1, i, j] + mh * H1[i, j]
     alpha = 1.0 - math.exp(-2.0 * math.pi * vel_hz * dt) if vel_hz > 0.0 else 1.0
-    acc = vecs[3]  # acceleration-unit terms multiplied by A
-    pdf = vecs[4]  # PD+ force-unit terms
-    e_int_new = vecs[5]
-    sigma_new = vecs[6]
-    w_new = vecs[7]
-    qd_ = vecs[8]
-    qd_dot = vecs[9]
-    q_use = vecs[10]
-    v_use = vecs[11]
+    acc = work[2]  # acceleration-unit terms multiplied by A
+    pdf = work[3]  # PD+ force-unit terms
+    e_int_new = work[4]
+    sigma_new = work[5]
+    w_new = work[6]
+    qd_ = work[7]
+    qd_dot = work[8]
+    q_use = work[9]
+    v_use = work[10]
     h = adapt[2] * dt if mode == 5 else 0.0  # prediction horizon, s
     for i in range(6):
         raw = (q_meas[i] - st[_Q_PREV, i]) / dt
