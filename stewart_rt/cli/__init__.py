@@ -62,7 +62,11 @@ def ensure_numba_cache_dir(environ: dict[str, str] | None = None) -> str | None:
     return None
 
 
-ensure_numba_cache_dir()
+if ensure_numba_cache_dir():
+    # the guard at ``import stewart_rt`` ran before this folder was chosen
+    from stewart_rt.kernel_cache import drop_stale_kernel_caches
+
+    drop_stale_kernel_caches()
 
 #: command name → (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

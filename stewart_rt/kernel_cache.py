@@ -1,0 +1,93 @@
+"""Drop numba's cached kernels when any of the sources they were compiled from has changed.
+
+numba keys each ``cache=True`` kernel on the source file that defines it, not on the files of
+the kernels it calls and inlines. After ``git pull`` on an editable install that changes only
+``core/dynamics.py``, ``control_step_kernel`` (cached from ``core/controllers.py``) would load
+with the old model compiled in, and the daemon would run it without a word. So this module
+fingerprints every source file of the two packages that hold kernels (path, size and mtime)
+and, when the fingerprint differs from the one stored beside the cache, deletes this project's
+cache files first; numba then recompiles them (``stewart-rt warmup`` does it ahead of time).
+
+It runs once, at ``import stewart_rt`` (sim_plant imports it too), before any kernel is called:
+numba reads a cache when a kernel is first called, not when its module is imported.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+PACKAGES = ("stewart_rt", "sim_plant")
+STAMP_NAME = "stewart-rt-kernel-sources.stamp"
+
+
+def _package_dirs(root: Path, packages: tuple[str, ...]) -> list[Path]:
+    return [root / name for name in packages if (root / name).is_dir()]
+
+
+def sources_fingerprint(root: Path, packages: tuple[str, ...] = PACKAGES) -> str:
+    """Hash of (relative path, size, mtime) of every ``.py`` file of the kernel packages."""
+    digest = hashlib.sha1()
+    for folder in _package_dirs(root, packages):
+        for path in sorted(folder.rglob("*.py")):
+            st = path.stat()
+            digest.update(f"{path.relative_to(root)}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+    return digest.hexdigest()
+
+
+def _source_dirs(root: Path, packages: tuple[str, ...]) -> list[Path]:
+    return sorted({path.parent for folder in _package_dirs(root, packages) for path in folder.rglob("*.py")})
+
+
+def _cache_roots(root: Path, environ: dict[str, str], packages: tuple[str, ...]) -> list[tuple[Path, list[Path]]]:
+    """(stamp file, the folders numba caches this project's kernels in) per place numba may use:
+    ``__pycache__`` beside the sources, and ``NUMBA_CACHE_DIR`` when set (numba's user-provided
+    locator: one ``<folder name>_<sha1 of its path>`` per source folder)."""
+    dirs = _source_dirs(root, packages)
+    places = [(root / packages[0] / "__pycache__" / STAMP_NAME, [d / "__pycache__" for d in dirs])]
+    user = environ.get("NUMBA_CACHE_DIR")
+    if user:
+        tag = hashlib.sha1(str(root).encode()).hexdigest()[:12]
+        subpaths = []
+        for d in dirs:
+            path = os.path.abspath(d)
+            subpaths.append(Path(user) / f"{os.path.basename(path)}_{hashlib.sha1(path.encode()).hexdigest()}")
+        places.append((Path(user) / f"{STAMP_NAME}.{tag}", subpaths))
+    return places
+
+
+def drop_stale_kernel_caches(
+    root: Path | None = None, environ: dict[str, str] | None = None, packages: tuple[str, ...] = PACKAGES
+) -> int:
+    """Delete this project's numba cache files if the sources changed since they were written.
+
+    Returns how many files it deleted. Never raises: a folder it cannot read or write leaves
+    numba's own (per-file) invalidation in charge.
+    """
+    env = dict(os.environ) if environ is None else environ
+    # numba names cache folders by os.path.abspath of the sources (symlinks kept), so do we
+    root = Path(os.path.abspath(__file__)).parents[1] if root is None else root
+    try:
+        fingerprint = sources_fingerprint(root, packages)
+        places = _cache_roots(root, env, packages)
+    except OSError:
+        return 0
+    removed = 0
+    for stamp, folders in places:
+        try:
+            if stamp.read_text() == fingerprint:
+                continue
+        except OSError:
+            pass
+        try:
+            for folder in folders:
+                for pattern in ("*.nbi", "*.nbc"):
+                    for path in folder.glob(pattern):
+                        path.unlink(missing_ok=True)
+                        removed += 1
+            stamp.parent.mkdir(parents=True, exist_ok=True)
+            stamp.write_text(fingerprint)
+        except OSError:
+            continue
+    return removed
