@@ -110,26 +110,9 @@ def control_model_kernel(mode, pose, pose_rate, Jx, Jx_dot, consts, consts_unit,
 
 @njit(cache=True)
 def control_step_kernel(
-    mode,
-    qd_in,
-    qd_dot_in,
-    qd_ddot,
-    pose,
-    pose_rate,
-    Jx,
-    Jx_dot,
-    consts,
-    consts_unit,
-    q_meas,
-    dt,
-    gains,
-    vel_hz,
-    pd_force,
-    limit,
-    adapt,
-    st,
-    out,
-):  # pragma: no cover - compiled; covered through Controller tests
+    mode, qd_in, qd_dot_in, qd_ddot, pose, pose_rate, Jx, Jx_dot, consts, consts_unit,
+    q_meas, dt, gains, vel_hz, pd_force, limit, adapt, st, out,
+):  # fmt: skip  # pragma: no cover - compiled; covered through Controller tests
     """Model (A, H, B) + control law + saturation + anti-windup for one tick. Writes ``out``.
 
     :func:`control_model_kernel` then :func:`control_law_kernel`; returns the law's code.
@@ -144,23 +127,9 @@ def control_step_kernel(
 
 @njit(cache=True)
 def control_law_kernel(
-    mode,
-    qd_in,
-    qd_dot_in,
-    qd_ddot,
-    model_ok,
-    mats,
-    vecs,
-    q_meas,
-    dt,
-    gains,
-    vel_hz,
-    pd_force,
-    limit,
-    adapt,
-    st,
-    out,
-):  # pragma: no cover - compiled; covered through Controller tests
+    mode, qd_in, qd_dot_in, qd_ddot, model_ok, mats, vecs,
+    q_meas, dt, gains, vel_hz, pd_force, limit, adapt, st, out,
+):  # fmt: skip  # pragma: no cover - compiled; covered through Controller tests
     """Control law + saturation + anti-windup for one tick on the model of
     :func:`control_model_kernel` (``model_ok`` its result). Writes ``out``.
 
