@@ -181,3 +181,29 @@ def test_compiled_runner_refuses_a_plant_with_python_callables(thesis):
         run_closed_loop(thesis, plant, ctl, refs, 1000.0, engine="compiled")
     with pytest.raises(ValueError, match="engine: must be"):
         run_closed_loop(thesis, plant, ctl, refs, 1000.0, engine="fortran")
+
+
+def test_runs_over_one_table_share_its_model_per_model_constants():
+    """The model along the references is computed once per table and controller model: a
+    controller whose model differs (a heavier nominal platform) gets its own, and both runs
+    still match the Python loop, which computes the model every tick."""
+    sc, platform, rate, refs, gains = _setup("thesis-payload")
+    heavier = replace(platform, mass=replace(platform.mass, mass_kg=platform.mass.mass_kg * 1.5))
+    table = cr.ReferenceTable.from_references(refs)
+    g = gains.for_controller("pb-sismc")
+    for nominal in (platform, heavier, platform):
+        runs = [
+            run_closed_loop(
+                platform,
+                sc.make_plant(platform),
+                make_controller("pb-sismc", nominal, g, rate),
+                r,
+                rate,
+                engine=engine,
+            )
+            for r, engine in ((refs, "python"), (table, "compiled"))
+        ]
+        _assert_same_run(*runs)
+    assert len(table.models) == 2  # the nominal and the heavier model, each computed once
+    light, heavy = (table.models[k][0] for k in table.models)
+    assert not np.allclose(light, heavy)  # the heavier model really is another model

@@ -84,6 +84,8 @@ class ReferenceTable:
             ok = np.empty(self.rows, dtype=np.bool_)
             _model_table(mode, self.pose, self.pose_rate, self.jacobian, self.jacobian_dot, consts, consts_unit,
                          mats, vecs, ok)  # fmt: skip
+            if len(self.models) >= _MODELS_KEPT:  # 6–12 MB each for 10 s at 1 kHz
+                self.models.pop(next(iter(self.models)))
             hit = self.models[key] = (mats, vecs, ok)
         return hit
 
@@ -121,6 +123,8 @@ def _model_table(mode, r_pose, r_rate, r_jx, r_jxd, consts, consts_unit, mats, v
         ok[k] = control_model_kernel(mode, r_pose[k], r_rate[k], r_jx[k], r_jxd[k], consts, consts_unit, mats[k],
                                      vecs[k])  # fmt: skip
 
+
+_MODELS_KEPT = 4  # per table: sweeps use one model (the nominal one), a few at most
 
 _TABLES: dict[int, tuple[list, ReferenceTable]] = {}  # id(list) → (the list, kept alive so its id stays its own; table)
 _TABLES_KEPT = 16
