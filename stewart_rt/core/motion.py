@@ -119,9 +119,34 @@ def _quintic_peaks(c: np.ndarray, T: float, samples: int) -> tuple[np.ndarray, n
     return peak_v, peak_a
 
 
+@njit(cache=True)
+def limited_step(p, p_prev, step_v_prev, dt, span, max_speed, max_accel, limit, out_step_v):  # pragma: no cover
+    """The rate (p − p_prev)/dt of one tick's step into ``out_step_v``; with ``limit``, clamped
+    inside ±max_speed and within max_accel·span of the last step's rate ``step_v_prev`` (if the
+    last step was over the speed limit, braking as hard as allowed). Returns True if clamped.
+
+    One compiled call per tick instead of a dozen numpy calls on 6-vectors (about 15 µs)."""
+    clamped = False
+    for i in range(p.shape[0]):
+        sv = (p[i] - p_prev[i]) / dt
+        if limit:
+            dv = max_accel[i] * span
+            lo_a = step_v_prev[i] - dv
+            hi_a = step_v_prev[i] + dv
+            lo = min(max(lo_a, -max_speed[i]), hi_a)
+            hi = max(min(hi_a, max_speed[i]), lo_a)
+            c = min(max(sv, lo), hi)  # np.clip's order: a bound below the other wins as the upper
+            if c != sv:
+                clamped = True
+                sv = c
+        out_step_v[i] = sv
+    return clamped
+
+
 def warm_up() -> None:
     """Load (or compile) the kernels now, not at the first replan inside the loop."""
     z = np.zeros(6)
     move = QuinticMove.plan(z, z, z, np.ones(6), 1.0)
     move.sample(0.5)
     move.peaks()
+    limited_step(z, z, z, 1e-3, 1e-3, np.ones(6), np.ones(6), True, np.empty(6))

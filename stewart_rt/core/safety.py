@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from stewart_rt.core.geometry import Platform
-from stewart_rt.core.motion import QuinticMove, move_duration, warm_up
+from stewart_rt.core.motion import QuinticMove, limited_step, move_duration, warm_up
 from stewart_rt.core.pwm import PulseMapper
 from stewart_rt.core.reachability import ReachabilityChecker
 
@@ -339,23 +339,28 @@ class MotionSupervisor:
             self._step_dt = 0.0
             return
         dt = now_s - self._t
-        step_v = (p - self._p) / dt
-        if limit:
-            span = 0.5 * (dt + (self._step_dt or dt))
-            dv = self.max_accel * span
-            lo_a, hi_a = self._step_v - dv, self._step_v + dv
-            # Inside both the speed and the acceleration bounds; if the last step was faster than
-            # the speed limit (after a trajectory), brake as hard as allowed.
-            lo = np.minimum(np.maximum(lo_a, -self.max_speed), hi_a)
-            hi = np.maximum(np.minimum(hi_a, self.max_speed), lo_a)
-            clamped = np.clip(step_v, lo, hi)
-            if np.any(clamped != step_v):
-                self.limited_steps += 1
-                a = (clamped - self._step_v) / span
-                step_v, v = clamped, clamped
-                p = self._p + clamped * dt
-                self._p, self._v, self._a = p, v, a
-                self._move = self._feasible_move(self.target, now_s)
+        span = 0.5 * (dt + (self._step_dt or dt))
+        step_v = np.empty(6)
+        # Inside both the speed and the acceleration bounds; if the last step was faster than
+        # the speed limit (after a trajectory), brake as hard as allowed.
+        clamped = limited_step(
+            np.ascontiguousarray(p, dtype=float),
+            self._p,
+            self._step_v,
+            dt,
+            span,
+            self.max_speed,
+            self.max_accel,
+            limit,
+            step_v,
+        )
+        if clamped:
+            self.limited_steps += 1
+            a = (step_v - self._step_v) / span
+            v = step_v
+            p = self._p + step_v * dt
+            self._p, self._v, self._a = p, v, a
+            self._move = self._feasible_move(self.target, now_s)
         self._p, self._v, self._a = np.array(p, dtype=float), np.asarray(v), np.asarray(a)
         self._step_v, self._step_dt, self._t = step_v, dt, now_s
 
