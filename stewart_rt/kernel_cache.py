@@ -27,10 +27,17 @@ def _package_dirs(root: Path, packages: tuple[str, ...]) -> list[Path]:
 
 
 def sources_fingerprint(root: Path, packages: tuple[str, ...] = PACKAGES) -> str:
-    """Hash of (relative path, size, mtime) of every ``.py`` file of the kernel packages."""
+    """Hash of (relative path, size, mtime) of every ``.py`` file of the packages that uses numba.
+
+    Only those: a kernel compiles in the kernels it calls and the module constants it reads,
+    all of which live in such files, while an edit to the CLI or the docs' code must not cost
+    every developer a full recompile.
+    """
     digest = hashlib.sha1()
     for folder in _package_dirs(root, packages):
         for path in sorted(folder.rglob("*.py")):
+            if b"njit" not in path.read_bytes():
+                continue
             st = path.stat()
             digest.update(f"{path.relative_to(root)}:{st.st_size}:{st.st_mtime_ns}\n".encode())
     return digest.hexdigest()
@@ -38,6 +45,24 @@ def sources_fingerprint(root: Path, packages: tuple[str, ...] = PACKAGES) -> str
 
 def _source_dirs(root: Path, packages: tuple[str, ...]) -> list[Path]:
     return sorted({path.parent for folder in _package_dirs(root, packages) for path in folder.rglob("*.py")})
+
+
+def _numba_subpath(folder: Path) -> str:
+    """numba's folder name under ``NUMBA_CACHE_DIR`` for sources in ``folder``."""
+    path = os.path.abspath(folder)
+    return f"{os.path.basename(path)}_{hashlib.sha1(path.encode()).hexdigest()}"
+
+
+def index_files(source: Path, qualname: str, environ: dict[str, str] | None = None) -> list[Path]:
+    """numba's index files of the cached kernel ``qualname`` defined in ``source``, wherever numba
+    keeps them. After :func:`drop_stale_kernel_caches` every one left was built from the current
+    sources (it may still lack a signature nobody has compiled yet)."""
+    env = os.environ if environ is None else environ
+    folder = Path(os.path.abspath(source)).parent
+    user = env.get("NUMBA_CACHE_DIR")
+    # numba uses NUMBA_CACHE_DIR alone when it is set, else the folder beside the sources
+    place = Path(user) / _numba_subpath(folder) if user else folder / "__pycache__"
+    return sorted(place.glob(f"{Path(source).stem}.{qualname}-*.nbi"))
 
 
 def _cache_roots(root: Path, environ: dict[str, str], packages: tuple[str, ...]) -> list[tuple[Path, list[Path]]]:
@@ -49,11 +74,7 @@ def _cache_roots(root: Path, environ: dict[str, str], packages: tuple[str, ...])
     user = environ.get("NUMBA_CACHE_DIR")
     if user:
         tag = hashlib.sha1(str(root).encode()).hexdigest()[:12]
-        subpaths = []
-        for d in dirs:
-            path = os.path.abspath(d)
-            subpaths.append(Path(user) / f"{os.path.basename(path)}_{hashlib.sha1(path.encode()).hexdigest()}")
-        places.append((Path(user) / f"{STAMP_NAME}.{tag}", subpaths))
+        places.append((Path(user) / f"{STAMP_NAME}.{tag}", [Path(user) / _numba_subpath(d) for d in dirs]))
     return places
 
 

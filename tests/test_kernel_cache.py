@@ -94,3 +94,37 @@ def test_the_package_sets_its_stamp_at_import():
     stamp = REPO / "stewart_rt" / "__pycache__" / kernel_cache.STAMP_NAME
     if os.access(REPO / "stewart_rt", os.W_OK):
         assert stamp.read_text() == kernel_cache.sources_fingerprint(REPO)
+
+
+def test_index_files_look_where_numba_looks(tmp_path):
+    """NUMBA_CACHE_DIR alone when set (numba's first locator), else beside the sources; the warm
+    start skips its plant-compile child only when the integrator's index is there."""
+    tree = _tree(tmp_path / "src", 1.0)
+    source = tree / "demo_kernels" / "caller.py"
+    local = tree / "demo_kernels" / "__pycache__"
+    local.mkdir()
+    (local / "caller.f-5.py311.nbi").write_bytes(b"x")
+    assert kernel_cache.index_files(source, "f", {}) == [local / "caller.f-5.py311.nbi"]
+    cache = tmp_path / "cache"
+    assert kernel_cache.index_files(source, "f", {"NUMBA_CACHE_DIR": str(cache)}) == []  # numba would not look beside
+    user = cache / f"demo_kernels_{hashlib.sha1(str(tree / 'demo_kernels').encode()).hexdigest()}"
+    user.mkdir(parents=True)
+    (user / "caller.f-5.py311.nbi").write_bytes(b"x")
+    assert kernel_cache.index_files(source, "f", {"NUMBA_CACHE_DIR": str(cache)}) == [user / "caller.f-5.py311.nbi"]
+    assert kernel_cache.index_files(source, "g", {"NUMBA_CACHE_DIR": str(cache)}) == []
+
+
+def test_a_warm_start_needs_no_plant_compile_child(tmp_path, monkeypatch):
+    from sim_plant.plant import Plant
+    from stewart_rt.cli import warmup
+    from stewart_rt.config.loader import load_preset
+
+    Plant(load_preset("rotary"), engine="numba").step(1e-3)  # the integrator is cached now
+    assert warmup.plant_kernels_cached()
+    assert warmup.start_plant_compile() is None
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty"))
+    assert not warmup.plant_kernels_cached()
+    child = warmup.start_plant_compile()  # a cold cache: the child compiles on the other core
+    assert child is not None
+    child.kill()
+    child.wait()

@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from stewart_rt.cli.common import CliError, print_json
 from stewart_rt.config.loader import Config, ConfigError, load_config
@@ -55,9 +56,21 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
     ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
 
 
+def plant_kernels_cached() -> bool:
+    """Whether the plant's integrator is in numba's cache already (built from these sources)."""
+    from sim_plant import kernel
+    from stewart_rt.kernel_cache import index_files
+
+    return bool(index_files(Path(kernel.__file__), "integrate"))
+
+
 def start_plant_compile() -> subprocess.Popen[bytes] | None:
     """Compile the plant's kernels in a child process, on the other core, while this one compiles the
-    controller's; None where no child can be started (the caller's own run then compiles them)."""
+    controller's; None where no child can be started (the caller's own run then compiles them)
+    or where they are cached already: a warm start loads them in milliseconds here, while a child
+    costs a second of imports on a 2-core machine that is starting everything else."""
+    if plant_kernels_cached():
+        return None
     code = "from stewart_rt.cli.warmup import compile_plant; compile_plant()"
     try:
         return subprocess.Popen(
