@@ -120,7 +120,9 @@ def _solve_spd6(A, b, x, Lc, z):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True, error_model="numpy", inline="always")  # inlined: saves ~15 % per call
+# Not inlined at numba's level: that cost 2.7 s of the plant's 10.5 s first compile (the daemon's
+# cold start) for at most 3 % of speed once the evaluation kept its legs in scalars.
+@njit(cache=True, error_model="numpy")
 def _evaluate(
     y,
     t,
@@ -599,8 +601,8 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
     frame[:] = frame_io
     t = t0
     st = STATUS_OK
-    # One call site of the inlined _evaluate for the 4·n_sub RK4 stages and the final describe
-    # pass: each inlined copy costs seconds of compile (the daemon's cold start), not speed.
+    # One call site of _evaluate for the 4·n_sub RK4 stages and the final describe pass: each
+    # copy LLVM inlines costs seconds of compile (the daemon's cold start), not speed.
     n_evals = 4 * n_sub + 1
     for e in range(n_evals):
         step = e // 4
