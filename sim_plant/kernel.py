@@ -65,6 +65,11 @@ IO_LAYOUT = {"y": (0, (13,)), "efforts": (13, (6,)), "targets": (19, (6,)), "pen
 IO_SIZE = 33
 
 
+# Columns of _evaluate's (3, _SMALL_COLS) scratch: R, R I_b, I_O, and the leg-mass terms M_P, F, G, M_P G.
+_R, _RI, _IO, _MP, _F, _G, _MG = 0, 3, 6, 9, 12, 13, 19
+_SMALL_COLS = 25
+
+
 def views(packed: np.ndarray, layout: dict) -> dict:
     """Named numpy views into a packed vector (the Python side of the layouts above)."""
     out = {}
@@ -151,7 +156,7 @@ def _evaluate(
     """
     # Scalars, not scratch arrays, for everything a leg reads: stores to memory that might alias
     # the output arrays kept LLVM from overlapping the legs (this evaluation took 0.7–1 µs).
-    R, RI, IO, Mm, rhs, rows, bias, Pb, MP, F, G, MG, xi_dot, Lc, z = work
+    small, Mm, rhs, rows, bias, xi_dot, Lc, z = work
     bad = 0.0
     for i in range(13):
         bad += y[i] * 0.0  # NaN if any entry is NaN or ±inf
@@ -181,21 +186,29 @@ def _evaluate(
     c0 = r00 * cb0 + r01 * cb1 + r02 * cb2
     c1 = r10 * cb0 + r11 * cb1 + r12 * cb2
     c2 = r20 * cb0 + r21 * cb1 + r22 * cb2
-    R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02
-    R[1, 0], R[1, 1], R[1, 2] = r10, r11, r12
-    R[2, 0], R[2, 1], R[2, 2] = r20, r21, r22
+    # small: the 3-row blocks, indexed in place (a view per block would cost a reference count)
+    small[0, _R], small[0, _R + 1], small[0, _R + 2] = r00, r01, r02
+    small[1, _R], small[1, _R + 1], small[1, _R + 2] = r10, r11, r12
+    small[2, _R], small[2, _R + 1], small[2, _R + 2] = r20, r21, r22
     for r in range(3):
         for k in range(3):
-            RI[r, k] = R[r, 0] * inertia_body[0, k] + R[r, 1] * inertia_body[1, k] + R[r, 2] * inertia_body[2, k]
+            small[r, _RI + k] = (
+                small[r, _R] * inertia_body[0, k] + small[r, _R + 1] * inertia_body[1, k]
+                + small[r, _R + 2] * inertia_body[2, k]
+            )  # fmt: skip
     for r in range(3):
         for k in range(3):
-            IO[r, k] = RI[r, 0] * R[k, 0] + RI[r, 1] * R[k, 1] + RI[r, 2] * R[k, 2]
+            small[r, _IO + k] = (
+                small[r, _RI] * small[k, _R]
+                + small[r, _RI + 1] * small[k, _R + 1]
+                + small[r, _RI + 2] * small[k, _R + 2]
+            )
 
     Mm[:, :] = 0.0
     for r in range(3):
         Mm[r, r] = m
         for k in range(3):
-            Mm[3 + r, 3 + k] = IO[r, k]
+            Mm[3 + r, 3 + k] = small[r, _IO + k]
     # m[c]× lower-left, −m[c]× upper-right
     Mm[3, 1] = -m * c2
     Mm[3, 2] = m * c1
@@ -211,9 +224,9 @@ def _evaluate(
     wc0 = w1 * c2 - w2 * c1
     wc1 = w2 * c0 - w0 * c2
     wc2 = w0 * c1 - w1 * c0
-    Iw0 = IO[0, 0] * w0 + IO[0, 1] * w1 + IO[0, 2] * w2
-    Iw1 = IO[1, 0] * w0 + IO[1, 1] * w1 + IO[1, 2] * w2
-    Iw2 = IO[2, 0] * w0 + IO[2, 1] * w1 + IO[2, 2] * w2
+    Iw0 = small[0, _IO] * w0 + small[0, _IO + 1] * w1 + small[0, _IO + 2] * w2
+    Iw1 = small[1, _IO] * w0 + small[1, _IO + 1] * w1 + small[1, _IO + 2] * w2
+    Iw2 = small[2, _IO] * w0 + small[2, _IO + 1] * w1 + small[2, _IO + 2] * w2
     h0 = -m * (w1 * wc2 - w2 * wc1)
     h1 = -m * (w2 * wc0 - w0 * wc2)
     h2 = m * gz - m * (w0 * wc1 - w1 * wc0)
@@ -296,38 +309,48 @@ def _evaluate(
                 uu = (u0, u1, u2)
                 ud = (ud0, ud1, ud2)
                 gv = (0.0, 0.0, gz)
-                Pb[0], Pb[1], Pb[2] = Pb0, Pb1, Pb2
+                pb = (Pb0, Pb1, Pb2)
                 aJ = Jl / (length * length)
                 for r in range(3):
                     for k in range(3):
-                        MP[r, k] = (mu - aJ) * uu[r] * uu[k] + (aJ if r == k else 0.0)
+                        small[r, _MP + k] = (mu - aJ) * uu[r] * uu[k] + (aJ if r == k else 0.0)
                 for r in range(3):
                     cP = uu[r] * a_rad + a_tan * ud[r]
                     Fg = mu * gu * uu[r] + wl * (gv[r] - gu * uu[r])
-                    F[r] = Fg - cP - (MP[r, 0] * Pb[0] + MP[r, 1] * Pb[1] + MP[r, 2] * Pb[2])
+                    small[r, _F] = (
+                        Fg - cP - (small[r, _MP] * pb[0] + small[r, _MP + 1] * pb[1] + small[r, _MP + 2] * pb[2])
+                    )
                 # G = [I, −[rp]×]: Gᵀ F = [F, rp × F]; Gᵀ M_P G assembled blockwise.
-                h0 += F[0]
-                h1 += F[1]
-                h2 += F[2]
-                h3 += rp1 * F[2] - rp2 * F[1]
-                h4 += rp2 * F[0] - rp0 * F[2]
-                h5 += rp0 * F[1] - rp1 * F[0]
-                G[:, :] = 0.0
-                G[0, 0] = 1.0
-                G[1, 1] = 1.0
-                G[2, 2] = 1.0
-                G[0, 4] = rp2
-                G[0, 5] = -rp1
-                G[1, 3] = -rp2
-                G[1, 5] = rp0
-                G[2, 3] = rp1
-                G[2, 4] = -rp0
+                h0 += small[0, _F]
+                h1 += small[1, _F]
+                h2 += small[2, _F]
+                h3 += rp1 * small[2, _F] - rp2 * small[1, _F]
+                h4 += rp2 * small[0, _F] - rp0 * small[2, _F]
+                h5 += rp0 * small[1, _F] - rp1 * small[0, _F]
+                small[:, _G : _G + 6] = 0.0
+                small[0, _G] = 1.0
+                small[1, _G + 1] = 1.0
+                small[2, _G + 2] = 1.0
+                small[0, _G + 4] = rp2
+                small[0, _G + 5] = -rp1
+                small[1, _G + 3] = -rp2
+                small[1, _G + 5] = rp0
+                small[2, _G + 3] = rp1
+                small[2, _G + 4] = -rp0
                 for r in range(3):
                     for k in range(6):
-                        MG[r, k] = MP[r, 0] * G[0, k] + MP[r, 1] * G[1, k] + MP[r, 2] * G[2, k]
+                        small[r, _MG + k] = (
+                            small[r, _MP] * small[0, _G + k]
+                            + small[r, _MP + 1] * small[1, _G + k]
+                            + small[r, _MP + 2] * small[2, _G + k]
+                        )
                 for r in range(6):
                     for k in range(6):
-                        Mm[r, k] += G[0, r] * MG[0, k] + G[1, r] * MG[1, k] + G[2, r] * MG[2, k]
+                        Mm[r, k] += (
+                            small[0, _G + r] * small[0, _MG + k]
+                            + small[1, _G + r] * small[1, _MG + k]
+                            + small[2, _G + r] * small[2, _MG + k]
+                        )
         else:
             L = d0 * d0 + d1 * d1 + d2 * d2 - S * S + r_m * r_m
             cb, sb = beta[0, i], beta[1, i]
@@ -428,12 +451,12 @@ def _evaluate(
         # translation and solve the 3×3 Schur complement S = I_O − m(|c|² I − c cᵀ) for ω̇
         # (a quarter of the 6×6 Cholesky's cost), then v̇ = b_t/m + c × ω̇.
         cc = c0 * c0 + c1 * c1 + c2 * c2
-        s00 = IO[0, 0] - m * (cc - c0 * c0)
-        s11 = IO[1, 1] - m * (cc - c1 * c1)
-        s22 = IO[2, 2] - m * (cc - c2 * c2)
-        s01 = IO[0, 1] + m * c0 * c1
-        s02 = IO[0, 2] + m * c0 * c2
-        s12 = IO[1, 2] + m * c1 * c2
+        s00 = small[0, _IO] - m * (cc - c0 * c0)
+        s11 = small[1, _IO + 1] - m * (cc - c1 * c1)
+        s22 = small[2, _IO + 2] - m * (cc - c2 * c2)
+        s01 = small[0, _IO + 1] + m * c0 * c1
+        s02 = small[0, _IO + 2] + m * c0 * c2
+        s12 = small[1, _IO + 2] + m * c1 * c2
         b0 = h3 - (c1 * h2 - c2 * h1)
         b1 = h4 - (c2 * h0 - c0 * h2)
         b2 = h5 - (c0 * h1 - c1 * h0)
@@ -477,20 +500,17 @@ def _evaluate(
 
 @njit(cache=True, error_model="numpy")
 def scratch():  # pragma: no cover - compiled
-    """Scratch arrays for :func:`_evaluate`, allocated once per call of :func:`integrate`."""
+    """Scratch arrays for :func:`_evaluate`, allocated once per call of :func:`integrate`.
+
+    Eight, not fifteen: every array of the tuple costs a reference-count increment and decrement
+    per evaluation (an atomic call each, about 10 % of the evaluation), so the small 3-row blocks
+    share one array (:data:`_R` …)."""
     return (
-        np.empty((3, 3)),
-        np.empty((3, 3)),
-        np.empty((3, 3)),
+        np.empty((3, _SMALL_COLS)),
         np.empty((6, 6)),
         np.empty(6),
         np.empty((6, 6)),
         np.empty(6),
-        np.empty(3),
-        np.empty((3, 3)),
-        np.empty(3),
-        np.empty((3, 6)),
-        np.empty((3, 6)),
         np.empty(6),
         np.empty((6, 6)),
         np.empty(6),
