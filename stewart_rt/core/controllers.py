@@ -70,6 +70,8 @@ CONTROLLER_HELP = {
 # Rows of the controller state array.
 _Q_PREV, _V_EST, _E_INT, _SIGMA, _W, _E0, _ED0, _E, _ED, _S, _ACC1, _ACC2, _MHAT = range(13)
 _STATE_ROWS = 13
+# Rows of control_law_kernel's scratch (row 0: the payload regressor, row 1: the adapted B).
+_W_ACC, _W_PDF, _W_EINT, _W_SIGMA, _W_W, _W_QD, _W_QDD, _W_Q, _W_V = range(2, 11)
 
 
 @njit(cache=True)
@@ -169,15 +171,9 @@ def control_law_kernel(
                 A[i, j] = mats[0, i, j] + mh * A1[i, j]
                 H[i, j] = mats[1, i, j] + mh * H1[i, j]
     alpha = 1.0 - math.exp(-2.0 * math.pi * vel_hz * dt) if vel_hz > 0.0 else 1.0
-    acc = work[2]  # acceleration-unit terms multiplied by A
-    pdf = work[3]  # PD+ force-unit terms
-    e_int_new = work[4]
-    sigma_new = work[5]
-    w_new = work[6]
-    qd_ = work[7]
-    qd_dot = work[8]
-    q_use = work[9]
-    v_use = work[10]
+    # work's rows, indexed in place (a view each would cost a reference count every tick):
+    # acceleration-unit terms multiplied by A, PD+ force-unit terms, e_int⁺, σ⁺, w⁺, the
+    # (predicted) reference q_d, q̇_d and the (predicted) q, q̂̇ the law uses.
     h = adapt[2] * dt if mode == 5 else 0.0  # prediction horizon, s
     for i in range(6):
         raw = (q_meas[i] - st[_Q_PREV, i]) / dt
@@ -187,51 +183,51 @@ def control_law_kernel(
             # the filtered backward difference is about v(t − dt/2); the command two ticks old
             # acted over the last tick, the one a tick old acts until the next sample.
             v_now = st[_V_EST, i] + 0.5 * dt * st[_ACC2, i]
-            q_use[i] = q_meas[i] + h * v_now + 0.5 * h * h * st[_ACC1, i]
-            v_use[i] = v_now + h * st[_ACC1, i]
-            qd_[i] = qd_in[i] + h * qd_dot_in[i] + 0.5 * h * h * qd_ddot[i]
-            qd_dot[i] = qd_dot_in[i] + h * qd_ddot[i]
+            work[_W_Q, i] = q_meas[i] + h * v_now + 0.5 * h * h * st[_ACC1, i]
+            work[_W_V, i] = v_now + h * st[_ACC1, i]
+            work[_W_QD, i] = qd_in[i] + h * qd_dot_in[i] + 0.5 * h * h * qd_ddot[i]
+            work[_W_QDD, i] = qd_dot_in[i] + h * qd_ddot[i]
         else:
-            q_use[i] = q_meas[i]
-            v_use[i] = st[_V_EST, i]
-            qd_[i] = qd_in[i]
-            qd_dot[i] = qd_dot_in[i]
+            work[_W_Q, i] = q_meas[i]
+            work[_W_V, i] = st[_V_EST, i]
+            work[_W_QD, i] = qd_in[i]
+            work[_W_QDD, i] = qd_dot_in[i]
     for i in range(6):
-        e = qd_[i] - q_use[i]
-        ed = qd_dot[i] - v_use[i]
+        e = work[_W_QD, i] - work[_W_Q, i]
+        ed = work[_W_QDD, i] - work[_W_V, i]
         st[_E, i] = e
         st[_ED, i] = ed
         kp, kd, ki = gains[0, i], gains[1, i], gains[2, i]
-        e_int_new[i] = st[_E_INT, i] + e * dt
-        sigma_new[i] = st[_SIGMA, i] + (kp * e + ki * e_int_new[i]) * dt
-        s = ed - st[_ED0, i] + kd * (e - st[_E0, i]) + sigma_new[i]
-        w_new[i] = st[_W, i]
+        work[_W_EINT, i] = st[_E_INT, i] + e * dt
+        work[_W_SIGMA, i] = st[_SIGMA, i] + (kp * e + ki * work[_W_EINT, i]) * dt
+        s = ed - st[_ED0, i] + kd * (e - st[_E0, i]) + work[_W_SIGMA, i]
+        work[_W_W, i] = st[_W, i]
         a = qd_ddot[i]
         if mode >= 2:
-            a += kp * e + kd * ed + ki * e_int_new[i]
-        pdf[i] = 0.0
+            a += kp * e + kd * ed + ki * work[_W_EINT, i]
+        work[_W_PDF, i] = 0.0
         if mode == 1 or mode >= 3:
             if pd_force:
-                pdf[i] = gains[3, i] * e + gains[4, i] * ed
+                work[_W_PDF, i] = gains[3, i] * e + gains[4, i] * ed
             else:
                 a += gains[3, i] * e + gains[4, i] * ed
         if mode == 3:
             sg = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
             a += gains[7, i] * sg
         elif mode >= 4:
-            robust, w_new[i], _ = semi_implicit_super_twist(
+            robust, work[_W_W, i], _ = semi_implicit_super_twist(
                 s, st[_W, i], gains[5, i], gains[6, i], dt, gains[8, i], gains[9, i]
             )
             a += robust
         st[_S, i] = s
-        acc[i] = a
+        work[_W_ACC, i] = a
     # τ = A·acc + H·(q̇_d or q̂̇) + B + PD force terms
     saturated = False
     for i in range(6):
-        t = B[i] + pdf[i]
+        t = B[i] + work[_W_PDF, i]
         for j in range(6):
-            vel = qd_dot[j] if mode <= 1 else v_use[j]
-            t += A[i, j] * acc[j] + H[i, j] * vel
+            vel = work[_W_QDD, j] if mode <= 1 else work[_W_V, j]
+            t += A[i, j] * work[_W_ACC, j] + H[i, j] * vel
         if t > limit:
             t = limit
             saturated = True
@@ -241,9 +237,9 @@ def control_law_kernel(
         out[i] = t
     if not saturated:
         for i in range(6):
-            st[_E_INT, i] = e_int_new[i]
-            st[_SIGMA, i] = sigma_new[i]
-            st[_W, i] = w_new[i]
+            st[_E_INT, i] = work[_W_EINT, i]
+            st[_SIGMA, i] = work[_W_SIGMA, i]
+            st[_W, i] = work[_W_W, i]
         if mode == 5 and adapt[0] > 0.0:
             ys = 0.0
             for i in range(6):
@@ -251,7 +247,7 @@ def control_law_kernel(
             st[_MHAT, :] = min(max(st[_MHAT, 0] + dt * adapt[0] * ys, 0.0), adapt[1])
     for i in range(6):
         st[_ACC2, i] = st[_ACC1, i]
-        st[_ACC1, i] = acc[i]
+        st[_ACC1, i] = work[_W_ACC, i]
     return 1 if saturated else 0
 
 
