@@ -61,6 +61,11 @@ PARAM_LAYOUT = {  # name: (offset, shape)
     "pulse": (146, (7, 6)),
 }
 PARAMS_SIZE = 188
+# Offsets of the blocks _evaluate reads straight from ``params`` (one array argument instead of
+# eight views: numba passes each array as its fields, so fewer arrays make a cheaper call).
+_BASE, _ANCHORS, _BETA, _INERTIA, _SERVO, _DIST, _WRENCH = (
+    PARAM_LAYOUT[name][0] for name in ("base", "anchors", "beta", "inertia_body", "servo", "dist", "wrench")
+)
 IO_LAYOUT = {"y": (0, (13,)), "efforts": (13, (6,)), "targets": (19, (6,)), "pending": (25, (6,)), "frame": (31, (2,))}
 IO_SIZE = 33
 
@@ -131,17 +136,10 @@ def _solve_spd6(A, b, x, Lc, z):  # pragma: no cover - compiled
 def _evaluate(
     y,
     t,
-    prm,
-    base,
-    anchors,
-    beta,
-    inertia_body,
-    servo,
+    params,
     mode,
     efforts,
     targets,
-    dist,
-    wrench,
     y_dot,
     q,
     q_dot,
@@ -152,6 +150,7 @@ def _evaluate(
 ):  # pragma: no cover - compiled; covered by tests against sim_plant.model.evaluate
     """ẏ at (y, t): fills y_dot, q, q_dot, q_ddot, tau_out; returns a STATUS_* code (leg in info[0]).
 
+    ``params`` is the packed parameter vector (PARAM_LAYOUT), read at its offsets (``_BASE`` …);
     ``work`` is the tuple of scratch arrays from :func:`scratch`, so the hot loop allocates nothing.
     """
     # Scalars, not scratch arrays, for everything a leg reads: stores to memory that might alias
@@ -178,11 +177,11 @@ def _evaluate(
     px, py, pz = y[0], y[1], y[2]
     v0, v1, v2 = y[7], y[8], y[9]
     w0, w1, w2 = y[10], y[11], y[12]
-    m = prm[P_MASS]
-    gz = -prm[P_GRAVITY]
+    m = params[P_MASS]
+    gz = -params[P_GRAVITY]
 
     # c = R c_b, I_O = R I_b Rᵀ
-    cb0, cb1, cb2 = prm[P_COM], prm[P_COM + 1], prm[P_COM + 2]
+    cb0, cb1, cb2 = params[P_COM], params[P_COM + 1], params[P_COM + 2]
     c0 = r00 * cb0 + r01 * cb1 + r02 * cb2
     c1 = r10 * cb0 + r11 * cb1 + r12 * cb2
     c2 = r20 * cb0 + r21 * cb1 + r22 * cb2
@@ -193,8 +192,8 @@ def _evaluate(
     for r in range(3):
         for k in range(3):
             small[r, _RI + k] = (
-                small[r, _R] * inertia_body[0, k] + small[r, _R + 1] * inertia_body[1, k]
-                + small[r, _R + 2] * inertia_body[2, k]
+                small[r, _R] * params[_INERTIA + k] + small[r, _R + 1] * params[_INERTIA + 3 + k]
+                + small[r, _R + 2] * params[_INERTIA + 6 + k]
             )  # fmt: skip
     for r in range(3):
         for k in range(3):
@@ -235,25 +234,25 @@ def _evaluate(
     h5 = -(w0 * Iw1 - w1 * Iw0)
 
     # External wrench: constant part plus a force along a body axis (probe contact).
-    mag = wrench[9]
-    if wrench[10] != 0.0:
-        mag += wrench[10] * math.sin(wrench[11] * t + wrench[12])
-    ax0, ax1, ax2 = wrench[6], wrench[7], wrench[8]
-    h0 += wrench[0] + mag * (r00 * ax0 + r01 * ax1 + r02 * ax2)
-    h1 += wrench[1] + mag * (r10 * ax0 + r11 * ax1 + r12 * ax2)
-    h2 += wrench[2] + mag * (r20 * ax0 + r21 * ax1 + r22 * ax2)
-    h3 += wrench[3]
-    h4 += wrench[4]
-    h5 += wrench[5]
+    mag = params[_WRENCH + 9]
+    if params[_WRENCH + 10] != 0.0:
+        mag += params[_WRENCH + 10] * math.sin(params[_WRENCH + 11] * t + params[_WRENCH + 12])
+    ax0, ax1, ax2 = params[_WRENCH + 6], params[_WRENCH + 7], params[_WRENCH + 8]
+    h0 += params[_WRENCH] + mag * (r00 * ax0 + r01 * ax1 + r02 * ax2)
+    h1 += params[_WRENCH + 1] + mag * (r10 * ax0 + r11 * ax1 + r12 * ax2)
+    h2 += params[_WRENCH + 2] + mag * (r20 * ax0 + r21 * ax1 + r22 * ax2)
+    h3 += params[_WRENCH + 3]
+    h4 += params[_WRENCH + 4]
+    h5 += params[_WRENCH + 5]
 
-    rotary = prm[P_ROTARY] > 0.5
-    mu = prm[P_LEG_MU]
-    ml = prm[P_LEG_ML]
+    rotary = params[P_ROTARY] > 0.5
+    mu = params[P_LEG_MU]
+    ml = params[P_LEG_ML]
     leg_masses = (mu > 0.0 or ml > 0.0) and not rotary
-    r_m = prm[P_ARM]
-    S = prm[P_ROD]
+    r_m = params[P_ARM]
+    S = params[P_ROD]
     for i in range(6):
-        a0, a1, a2 = anchors[i, 0], anchors[i, 1], anchors[i, 2]
+        a0, a1, a2 = params[_ANCHORS + 3 * i + 0], params[_ANCHORS + 3 * i + 1], params[_ANCHORS + 3 * i + 2]
         rp0 = r00 * a0 + r01 * a1 + r02 * a2
         rp1 = r10 * a0 + r11 * a1 + r12 * a2
         rp2 = r20 * a0 + r21 * a1 + r22 * a2
@@ -266,18 +265,18 @@ def _evaluate(
         Pb0 = w1 * wr2 - w2 * wr1
         Pb1 = w2 * wr0 - w0 * wr2
         Pb2 = w0 * wr1 - w1 * wr0
-        d0 = px + rp0 - base[i, 0]
-        d1 = py + rp1 - base[i, 1]
-        d2 = pz + rp2 - base[i, 2]
-        dist_i = dist[0, i]
-        if dist[1, i] != 0.0:
-            dist_i += dist[1, i] * math.sin(dist[2, i] * t + dist[3, i])
+        d0 = px + rp0 - params[_BASE + 3 * i + 0]
+        d1 = py + rp1 - params[_BASE + 3 * i + 1]
+        d2 = pz + rp2 - params[_BASE + 3 * i + 2]
+        dist_i = params[_DIST + i]
+        if params[_DIST + 6 + i] != 0.0:
+            dist_i += params[_DIST + 6 + i] * math.sin(params[_DIST + 12 + i] * t + params[_DIST + 18 + i])
         if not rotary:
             length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            if length < prm[P_LMIN]:
+            if length < params[P_LMIN]:
                 info[0] = i
                 return STATUS_LEG_SHORT
-            if length > prm[P_LMAX]:
+            if length > params[P_LMAX]:
                 info[0] = i
                 return STATUS_LEG_LONG
             inv_l = 1.0 / length  # one division, then products: divisions dominate this loop
@@ -294,12 +293,12 @@ def _evaluate(
             q_i = length
             qd_i = l_dot
             if leg_masses:
-                Lu = prm[P_LEG_LU]
-                Ll = prm[P_LEG_LL]
+                Lu = params[P_LEG_LU]
+                Ll = params[P_LEG_LL]
                 ud0 = (Pd0 - u0 * l_dot) / length
                 ud1 = (Pd1 - u1 * l_dot) / length
                 ud2 = (Pd2 - u2 * l_dot) / length
-                Jl = ml * Ll * Ll + mu * (length - Lu) ** 2 + prm[P_LEG_IT]
+                Jl = ml * Ll * Ll + mu * (length - Lu) ** 2 + params[P_LEG_IT]
                 Jp = 2.0 * mu * (length - Lu)
                 ud2s = ud0 * ud0 + ud1 * ud1 + ud2 * ud2
                 a_rad = (mu * length - 0.5 * Jp) * ud2s
@@ -353,7 +352,7 @@ def _evaluate(
                         )
         else:
             L = d0 * d0 + d1 * d1 + d2 * d2 - S * S + r_m * r_m
-            cb, sb = beta[0, i], beta[1, i]
+            cb, sb = params[_BETA + i], params[_BETA + 6 + i]
             Mc = 2.0 * r_m * d2
             Nc = 2.0 * r_m * (cb * d0 + sb * d1)
             Kc = math.sqrt(Mc * Mc + Nc * Nc)
@@ -375,7 +374,7 @@ def _evaluate(
             t0, t1, t2 = -r_m * sa * cb, -r_m * sa * sb, r_m * ca
             nt = n0 * t0 + n1 * t1 + n2 * t2
             nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            if not abs(nt) > prm[P_SINGULAR] * nn * r_m:
+            if not abs(nt) > params[P_SINGULAR] * nn * r_m:
                 info[0] = i
                 return STATUS_SERVO_SINGULAR
             inv_nt = 1.0 / nt
@@ -392,15 +391,16 @@ def _evaluate(
             q_i = alpha
             qd_i = a_dot
             if mode == 2:
+                sv = _SERVO + i  # the servo table is (6 rows, 6 servos)
                 tau = _servo_torque(
-                    alpha, a_dot, targets[i], servo[S_K, i], servo[S_C, i], servo[S_DEADBAND, i],
-                    servo[S_STALL, i], servo[S_NOLOAD, i],
+                    alpha, a_dot, targets[i], params[sv + 6 * S_K], params[sv + 6 * S_C], params[sv + 6 * S_DEADBAND],
+                    params[sv + 6 * S_STALL], params[sv + 6 * S_NOLOAD],
                 )  # fmt: skip
             elif mode == 1:
                 tau = efforts[i]
             else:
                 tau = 0.0
-            Ia = servo[S_ARM_INERTIA, i]
+            Ia = params[_SERVO + 6 * S_ARM_INERTIA + i]
             f = tau + dist_i - Ia * bias_i
             # the Cholesky solve reads the lower triangle only
             Mm[0, 0] += Ia * j0 * j0
@@ -519,50 +519,11 @@ def scratch():  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def evaluate(
-    y,
-    t,
-    prm,
-    base,
-    anchors,
-    beta,
-    inertia_body,
-    servo,
-    mode,
-    efforts,
-    targets,
-    dist,
-    wrench,
-    y_dot,
-    q,
-    q_dot,
-    q_ddot,
-    tau_out,
-    info,
-):  # pragma: no cover - compiled
-    """:func:`_evaluate` with its own scratch space, for calls from Python (tests, checks)."""
-    work = scratch()
-    return _evaluate(
-        y,
-        t,
-        prm,
-        base,
-        anchors,
-        beta,
-        inertia_body,
-        servo,
-        mode,
-        efforts,
-        targets,
-        dist,
-        wrench,
-        y_dot,
-        q,
-        q_dot,
-        q_ddot,
-        tau_out,
-        info,
-        work,
-    )
+    y, t, params, mode, efforts, targets, y_dot, q, q_dot, q_ddot, tau_out, info
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`_evaluate` with its own scratch space, for calls from Python (tests, checks).
+    ``params`` is the packed parameter vector (PARAM_LAYOUT)."""
+    return _evaluate(y, t, params, mode, efforts, targets, y_dot, q, q_dot, q_ddot, tau_out, info, scratch())
 
 
 @njit(cache=True, error_model="numpy")
@@ -597,14 +558,6 @@ def integrate(io, t0, h, n_sub, params, mode, out, info):  # pragma: no cover - 
 def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragma: no cover - compiled
     """:func:`integrate` on caller-owned ``buffers`` (from :func:`integrate_work`): the entry point of
     compiled loops that step the plant every tick (stewart_rt.analysis.compiled_runner)."""
-    prm = params[0:16]
-    base = params[16:34].reshape((6, 3))
-    anchors = params[34:52].reshape((6, 3))
-    beta = params[52:64].reshape((2, 6))
-    inertia_body = params[64:73].reshape((3, 3))
-    servo = params[73:109].reshape((6, 6))
-    dist = params[109:133].reshape((4, 6))
-    wrench = params[133:146]
     pulse = params[146:188].reshape((7, 6))
     y_io = io[0:13]
     efforts = io[13:19]
@@ -650,17 +603,10 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
         st = _evaluate(
             tmp,
             t_eval,
-            prm,
-            base,
-            anchors,
-            beta,
-            inertia_body,
-            servo,
+            params,
             mode,
             efforts,
             targets,
-            dist,
-            wrench,
             y_dot,
             q,
             q_dot,

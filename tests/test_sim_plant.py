@@ -244,9 +244,8 @@ def test_compiled_evaluation_agrees_with_the_numpy_reference_on_random_states(th
         tau = rng.normal(0, 500.0, 6)
         ref = model_np.evaluate(model, y, model_np.MODE_EFFORT, tau, np.zeros(6), np.zeros(6), np.zeros(6))
         out = [np.zeros(13), np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(2, dtype=np.int64)]
-        status = kernel.evaluate(y, 0.0, plant._prm, plant._base, plant._anchors, plant._beta, plant._inertia_body,
-                            plant._servo_table, model_np.MODE_EFFORT, tau, np.zeros(6), np.zeros((4, 6)),
-                            np.zeros(13), *out)  # fmt: skip
+        params = plant._params.copy()  # the plant's own, payload attached; no disturbance or wrench
+        status = kernel.evaluate(y, 0.0, params, model_np.MODE_EFFORT, tau, np.zeros(6), *out)
         assert status == kernel.STATUS_OK
         np.testing.assert_allclose(out[0], ref.y_dot, rtol=1e-11, atol=1e-11)
         np.testing.assert_allclose(out[3], ref.q_ddot, rtol=1e-11, atol=1e-11)
