@@ -73,6 +73,10 @@ IO_SIZE = 33
 # Columns of _evaluate's (3, _SMALL_COLS) scratch: R, R I_b, I_O, and the leg-mass terms M_P, F, G, M_P G.
 _R, _RI, _IO, _MP, _F, _G, _MG = 0, 3, 6, 9, 12, 13, 19
 _SMALL_COLS = 25
+# Row offsets of its (18, 6) matrices (mass matrix, actuator Jacobian rows, Cholesky factor) and
+# rows of its (4, 6) vectors (right-hand side, bias accelerations, ξ̇, solve scratch).
+_MM, _ROWS, _CHOL = 0, 6, 12
+_RHS, _BIAS, _XI, _Z = 0, 1, 2, 3
 
 
 def views(packed: np.ndarray, layout: dict) -> dict:
@@ -101,37 +105,34 @@ def _servo_torque(angle, rate, target, k, c, db, stall, noload):  # pragma: no c
 
 
 @njit(cache=True, error_model="numpy")
-def _solve_spd6(A, b, x, Lc, z):  # pragma: no cover - compiled
-    """Solve A x = b for a symmetric positive definite 6×6 A by Cholesky (scratch Lc, z). False if not PD.
-
-    Reads A's lower triangle only. Lc's diagonal holds 1/L_ii, so the solve multiplies instead of dividing.
-    """
+def _solve_spd6(mats, vecs):  # pragma: no cover - compiled
+    """Solve M ξ̇ = rhs for the SPD 6×6 mass matrix (mats rows _MM…) by Cholesky into vecs[_XI]
+    (factor in mats rows _CHOL…, scratch vecs[_Z]). False if not PD. Reads M's lower triangle only;
+    the factor's diagonal holds 1/L_ii, so the solve multiplies instead of dividing."""
     for i in range(6):
         for j in range(i + 1):
-            s = A[i, j]
+            s = mats[_MM + i, j]
             for k in range(j):
-                s -= Lc[i, k] * Lc[j, k]
+                s -= mats[_CHOL + i, k] * mats[_CHOL + j, k]
             if i == j:
                 if not s > 0.0:
                     return False
-                Lc[i, i] = 1.0 / math.sqrt(s)
+                mats[_CHOL + i, i] = 1.0 / math.sqrt(s)
             else:
-                Lc[i, j] = s * Lc[j, j]
+                mats[_CHOL + i, j] = s * mats[_CHOL + j, j]
     for i in range(6):
-        s = b[i]
+        s = vecs[_RHS, i]
         for k in range(i):
-            s -= Lc[i, k] * z[k]
-        z[i] = s * Lc[i, i]
+            s -= mats[_CHOL + i, k] * vecs[_Z, k]
+        vecs[_Z, i] = s * mats[_CHOL + i, i]
     for i in range(5, -1, -1):
-        s = z[i]
+        s = vecs[_Z, i]
         for k in range(i + 1, 6):
-            s -= Lc[k, i] * x[k]
-        x[i] = s * Lc[i, i]
+            s -= mats[_CHOL + k, i] * vecs[_XI, k]
+        vecs[_XI, i] = s * mats[_CHOL + i, i]
     return True
 
 
-# Not inlined at numba's level: that cost 2.7 s of the plant's 10.5 s first compile (the daemon's
-# cold start) for at most 3 % of speed once the evaluation kept its legs in scalars.
 @njit(cache=True, error_model="numpy")
 def _evaluate(
     y,
@@ -155,7 +156,7 @@ def _evaluate(
     """
     # Scalars, not scratch arrays, for everything a leg reads: stores to memory that might alias
     # the output arrays kept LLVM from overlapping the legs (this evaluation took 0.7–1 µs).
-    small, Mm, rhs, rows, bias, xi_dot, Lc, z = work
+    small, mats, vecs = work
     bad = 0.0
     for i in range(13):
         bad += y[i] * 0.0  # NaN if any entry is NaN or ±inf
@@ -203,21 +204,21 @@ def _evaluate(
                 + small[r, _RI + 2] * small[k, _R + 2]
             )
 
-    Mm[:, :] = 0.0
+    mats[_MM : _MM + 6, :] = 0.0
     for r in range(3):
-        Mm[r, r] = m
+        mats[_MM + r, r] = m
         for k in range(3):
-            Mm[3 + r, 3 + k] = small[r, _IO + k]
+            mats[_MM + 3 + r, 3 + k] = small[r, _IO + k]
     # m[c]× lower-left, −m[c]× upper-right
-    Mm[3, 1] = -m * c2
-    Mm[3, 2] = m * c1
-    Mm[4, 0] = m * c2
-    Mm[4, 2] = -m * c0
-    Mm[5, 0] = -m * c1
-    Mm[5, 1] = m * c0
+    mats[_MM + 3, 1] = -m * c2
+    mats[_MM + 3, 2] = m * c1
+    mats[_MM + 4, 0] = m * c2
+    mats[_MM + 4, 2] = -m * c0
+    mats[_MM + 5, 0] = -m * c1
+    mats[_MM + 5, 1] = m * c0
     for r in range(3):
         for k in range(3):
-            Mm[r, 3 + k] = Mm[3 + k, r]
+            mats[_MM + r, 3 + k] = mats[_MM + 3 + k, r]
 
     # rhs = [m g − m ω×(ω×c), m c×g − ω×I_O ω] + W_ext
     wc0 = w1 * c2 - w2 * c1
@@ -345,7 +346,7 @@ def _evaluate(
                         )
                 for r in range(6):
                     for k in range(6):
-                        Mm[r, k] += (
+                        mats[_MM + r, k] += (
                             small[0, _G + r] * small[0, _MG + k]
                             + small[1, _G + r] * small[1, _MG + k]
                             + small[2, _G + r] * small[2, _MG + k]
@@ -403,47 +404,47 @@ def _evaluate(
             Ia = params[_SERVO + 6 * S_ARM_INERTIA + i]
             f = tau + dist_i - Ia * bias_i
             # the Cholesky solve reads the lower triangle only
-            Mm[0, 0] += Ia * j0 * j0
-            Mm[1, 0] += Ia * j1 * j0
-            Mm[1, 1] += Ia * j1 * j1
-            Mm[2, 0] += Ia * j2 * j0
-            Mm[2, 1] += Ia * j2 * j1
-            Mm[2, 2] += Ia * j2 * j2
-            Mm[3, 0] += Ia * j3 * j0
-            Mm[3, 1] += Ia * j3 * j1
-            Mm[3, 2] += Ia * j3 * j2
-            Mm[3, 3] += Ia * j3 * j3
-            Mm[4, 0] += Ia * j4 * j0
-            Mm[4, 1] += Ia * j4 * j1
-            Mm[4, 2] += Ia * j4 * j2
-            Mm[4, 3] += Ia * j4 * j3
-            Mm[4, 4] += Ia * j4 * j4
-            Mm[5, 0] += Ia * j5 * j0
-            Mm[5, 1] += Ia * j5 * j1
-            Mm[5, 2] += Ia * j5 * j2
-            Mm[5, 3] += Ia * j5 * j3
-            Mm[5, 4] += Ia * j5 * j4
-            Mm[5, 5] += Ia * j5 * j5
+            mats[_MM, 0] += Ia * j0 * j0
+            mats[_MM + 1, 0] += Ia * j1 * j0
+            mats[_MM + 1, 1] += Ia * j1 * j1
+            mats[_MM + 2, 0] += Ia * j2 * j0
+            mats[_MM + 2, 1] += Ia * j2 * j1
+            mats[_MM + 2, 2] += Ia * j2 * j2
+            mats[_MM + 3, 0] += Ia * j3 * j0
+            mats[_MM + 3, 1] += Ia * j3 * j1
+            mats[_MM + 3, 2] += Ia * j3 * j2
+            mats[_MM + 3, 3] += Ia * j3 * j3
+            mats[_MM + 4, 0] += Ia * j4 * j0
+            mats[_MM + 4, 1] += Ia * j4 * j1
+            mats[_MM + 4, 2] += Ia * j4 * j2
+            mats[_MM + 4, 3] += Ia * j4 * j3
+            mats[_MM + 4, 4] += Ia * j4 * j4
+            mats[_MM + 5, 0] += Ia * j5 * j0
+            mats[_MM + 5, 1] += Ia * j5 * j1
+            mats[_MM + 5, 2] += Ia * j5 * j2
+            mats[_MM + 5, 3] += Ia * j5 * j3
+            mats[_MM + 5, 4] += Ia * j5 * j4
+            mats[_MM + 5, 5] += Ia * j5 * j5
         h0 += j0 * f
         h1 += j1 * f
         h2 += j2 * f
         h3 += j3 * f
         h4 += j4 * f
         h5 += j5 * f
-        rows[i, 0] = j0
-        rows[i, 1] = j1
-        rows[i, 2] = j2
-        rows[i, 3] = j3
-        rows[i, 4] = j4
-        rows[i, 5] = j5
-        bias[i] = bias_i
+        mats[_ROWS + i, 0] = j0
+        mats[_ROWS + i, 1] = j1
+        mats[_ROWS + i, 2] = j2
+        mats[_ROWS + i, 3] = j3
+        mats[_ROWS + i, 4] = j4
+        mats[_ROWS + i, 5] = j5
+        vecs[_BIAS, i] = bias_i
         q[i] = q_i
         q_dot[i] = qd_i
         tau_out[i] = tau
-    rhs[0], rhs[1], rhs[2], rhs[3], rhs[4], rhs[5] = h0, h1, h2, h3, h4, h5
+    vecs[_RHS, 0], vecs[_RHS, 1], vecs[_RHS, 2], vecs[_RHS, 3], vecs[_RHS, 4], vecs[_RHS, 5] = h0, h1, h2, h3, h4, h5
 
     if rotary or leg_masses:
-        if not _solve_spd6(Mm, rhs, xi_dot, Lc, z):
+        if not _solve_spd6(mats, vecs):
             info[0] = -1
             return STATUS_NOT_FINITE
     else:
@@ -475,12 +476,12 @@ def _evaluate(
         wd1 = (a01 * b0 + a11 * b1 + a12 * b2) * inv_det
         wd2 = (a02 * b0 + a12 * b1 + a22 * b2) * inv_det
         inv_m = 1.0 / m
-        xi_dot[0] = h0 * inv_m + (c1 * wd2 - c2 * wd1)
-        xi_dot[1] = h1 * inv_m + (c2 * wd0 - c0 * wd2)
-        xi_dot[2] = h2 * inv_m + (c0 * wd1 - c1 * wd0)
-        xi_dot[3] = wd0
-        xi_dot[4] = wd1
-        xi_dot[5] = wd2
+        vecs[_XI, 0] = h0 * inv_m + (c1 * wd2 - c2 * wd1)
+        vecs[_XI, 1] = h1 * inv_m + (c2 * wd0 - c0 * wd2)
+        vecs[_XI, 2] = h2 * inv_m + (c0 * wd1 - c1 * wd0)
+        vecs[_XI, 3] = wd0
+        vecs[_XI, 4] = wd1
+        vecs[_XI, 5] = wd2
     y_dot[0] = v0
     y_dot[1] = v1
     y_dot[2] = v2
@@ -489,11 +490,11 @@ def _evaluate(
     y_dot[5] = 0.5 * (y[3] * w1 + w2 * y[4] - w0 * y[6])
     y_dot[6] = 0.5 * (y[3] * w2 + w0 * y[5] - w1 * y[4])
     for k in range(6):
-        y_dot[7 + k] = xi_dot[k]
+        y_dot[7 + k] = vecs[_XI, k]
     for i in range(6):
-        s = bias[i]
+        s = vecs[_BIAS, i]
         for k in range(6):
-            s += rows[i, k] * xi_dot[k]
+            s += mats[_ROWS + i, k] * vecs[_XI, k]
         q_ddot[i] = s
     return STATUS_OK
 
@@ -502,19 +503,11 @@ def _evaluate(
 def scratch():  # pragma: no cover - compiled
     """Scratch arrays for :func:`_evaluate`, allocated once per call of :func:`integrate`.
 
-    Eight, not fifteen: every array of the tuple costs a reference-count increment and decrement
-    per evaluation (an atomic call each, about 10 % of the evaluation), so the small 3-row blocks
-    share one array (:data:`_R` …)."""
-    return (
-        np.empty((3, _SMALL_COLS)),
-        np.empty((6, 6)),
-        np.empty(6),
-        np.empty((6, 6)),
-        np.empty(6),
-        np.empty(6),
-        np.empty((6, 6)),
-        np.empty(6),
-    )
+    Three 2-D arrays indexed in place at row offsets: every array in this tuple, and every view
+    of one, costs a reference-count increment and decrement per evaluation (an atomic call
+    each), and every array argument is passed as its fields. With fifteen arrays and eight
+    parameter views the evaluation took a third longer."""
+    return np.empty((3, _SMALL_COLS)), np.empty((18, 6)), np.empty((4, 6))
 
 
 @njit(cache=True, error_model="numpy")
