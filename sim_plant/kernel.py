@@ -141,15 +141,15 @@ def _evaluate(
     mode,
     efforts,
     targets,
-    y_dot,
-    q,
-    q_dot,
-    q_ddot,
-    tau_out,
+    k_out,
+    stage,
+    out,
     info,
     work,
 ):  # pragma: no cover - compiled; covered by tests against sim_plant.model.evaluate
-    """ẏ at (y, t): fills y_dot, q, q_dot, q_ddot, tau_out; returns a STATUS_* code (leg in info[0]).
+    """ẏ at (y, t) into row ``stage`` of ``k_out``, and q, q̇, q̈, τ into the rows of ``out`` (4, 6);
+    returns a STATUS_* code (leg in info[0]). Whole arrays and row indices, not views: a view
+    costs a reference count, an argument its fields.
 
     ``params`` is the packed parameter vector (PARAM_LAYOUT), read at its offsets (``_BASE`` …);
     ``work`` is the tuple of scratch arrays from :func:`scratch`, so the hot loop allocates nothing.
@@ -438,9 +438,9 @@ def _evaluate(
         mats[_ROWS + i, 4] = j4
         mats[_ROWS + i, 5] = j5
         vecs[_BIAS, i] = bias_i
-        q[i] = q_i
-        q_dot[i] = qd_i
-        tau_out[i] = tau
+        out[0, i] = q_i
+        out[1, i] = qd_i
+        out[3, i] = tau
     vecs[_RHS, 0], vecs[_RHS, 1], vecs[_RHS, 2], vecs[_RHS, 3], vecs[_RHS, 4], vecs[_RHS, 5] = h0, h1, h2, h3, h4, h5
 
     if rotary or leg_masses:
@@ -482,20 +482,20 @@ def _evaluate(
         vecs[_XI, 3] = wd0
         vecs[_XI, 4] = wd1
         vecs[_XI, 5] = wd2
-    y_dot[0] = v0
-    y_dot[1] = v1
-    y_dot[2] = v2
-    y_dot[3] = -0.5 * (w0 * y[4] + w1 * y[5] + w2 * y[6])
-    y_dot[4] = 0.5 * (y[3] * w0 + w1 * y[6] - w2 * y[5])
-    y_dot[5] = 0.5 * (y[3] * w1 + w2 * y[4] - w0 * y[6])
-    y_dot[6] = 0.5 * (y[3] * w2 + w0 * y[5] - w1 * y[4])
+    k_out[stage, 0] = v0
+    k_out[stage, 1] = v1
+    k_out[stage, 2] = v2
+    k_out[stage, 3] = -0.5 * (w0 * y[4] + w1 * y[5] + w2 * y[6])
+    k_out[stage, 4] = 0.5 * (y[3] * w0 + w1 * y[6] - w2 * y[5])
+    k_out[stage, 5] = 0.5 * (y[3] * w1 + w2 * y[4] - w0 * y[6])
+    k_out[stage, 6] = 0.5 * (y[3] * w2 + w0 * y[5] - w1 * y[4])
     for k in range(6):
-        y_dot[7 + k] = vecs[_XI, k]
+        k_out[stage, 7 + k] = vecs[_XI, k]
     for i in range(6):
         s = vecs[_BIAS, i]
         for k in range(6):
             s += mats[_ROWS + i, k] * vecs[_XI, k]
-        q_ddot[i] = s
+        out[2, i] = s
     return STATUS_OK
 
 
@@ -516,7 +516,12 @@ def evaluate(
 ):  # fmt: skip  # pragma: no cover - compiled
     """:func:`_evaluate` with its own scratch space, for calls from Python (tests, checks).
     ``params`` is the packed parameter vector (PARAM_LAYOUT)."""
-    return _evaluate(y, t, params, mode, efforts, targets, y_dot, q, q_dot, q_ddot, tau_out, info, scratch())
+    k_out = np.zeros((1, 13))
+    out = np.zeros((4, 6))
+    status = _evaluate(y, t, params, mode, efforts, targets, k_out, 0, out, info, scratch())
+    y_dot[:] = k_out[0]
+    q[:], q_dot[:], q_ddot[:], tau_out[:] = out[0], out[1], out[2], out[3]
+    return status
 
 
 @njit(cache=True, error_model="numpy")
@@ -557,10 +562,6 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
     targets_io = io[19:25]
     pending = io[25:31]
     frame_io = io[31:33]
-    q = out[0]
-    q_dot = out[1]
-    q_ddot = out[2]
-    tau_out = out[3]
     work, k, tmp, stage_t, stage_h, y, targets, frame = buffers
     y[:] = y_io
     targets[:] = targets_io
@@ -578,7 +579,7 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
             for j in range(13):
                 tmp[j] = y[j]
             t_eval = t
-            y_dot = k[0]
+            stage = 0
         else:
             if s == 0 and mode == 2 and t >= frame[0] - 1e-12:
                 _latch(targets, pending, pulse)
@@ -592,7 +593,7 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
                 for j in range(13):
                     tmp[j] = y[j] + stage_h[s] * h * k[s - 1, j]
             t_eval = stage_t[s]
-            y_dot = k[s]
+            stage = s
         st = _evaluate(
             tmp,
             t_eval,
@@ -600,11 +601,9 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
             mode,
             efforts,
             targets,
-            y_dot,
-            q,
-            q_dot,
-            q_ddot,
-            tau_out,
+            k,
+            stage,
+            out,
             info,
             work,
         )
