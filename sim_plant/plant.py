@@ -425,9 +425,26 @@ class Plant:
         y = self._y.copy() if pose is None else state_from_pose(self.platform, kin.as_pose(pose))
         y[7:13] = 0.0
         zero = np.zeros(6)
+        if self.engine == "numba":
+            # The compiled equations (the engines agree to 1e-11): seven numpy evaluations made
+            # every reset about 5 ms, twice per simulated run.
+            params = self._params.copy()
+            v = kernel.views(params, kernel.PARAM_LAYOUT)
+            v["dist"][:] = 0.0
+            v["wrench"][:] = 0.0
+            y_dot, info = np.empty(13), np.zeros(2, dtype=np.int64)
+            outs = [np.empty(6) for _ in range(4)]
 
-        def accel(tau: np.ndarray) -> np.ndarray:
-            return evaluate(self._model, y, MODE_EFFORT, tau, zero, zero, zero).twist_dot
+            def accel(tau: np.ndarray) -> np.ndarray:
+                status = kernel.evaluate(y, 0.0, params, MODE_EFFORT, tau, zero, y_dot, *outs, info)
+                if status != kernel.STATUS_OK:  # outside the envelope: the numpy model says where
+                    return evaluate(self._model, y, MODE_EFFORT, tau, zero, zero, zero).twist_dot
+                return y_dot[7:13].copy()
+
+        else:
+
+            def accel(tau: np.ndarray) -> np.ndarray:
+                return evaluate(self._model, y, MODE_EFFORT, tau, zero, zero, zero).twist_dot
 
         a0 = accel(zero)
         columns = np.column_stack([accel(np.eye(6)[k]) - a0 for k in range(6)])
@@ -453,6 +470,17 @@ class Plant:
 
     def _describe_now(self, check_only: bool = False) -> None:
         """Evaluate the equations at the current state (fills q, q̇, q̈, τ; checks the envelope)."""
+        if self.engine == "numba":
+            y_dot, out, info = np.empty(13), np.empty((4, 6)), np.zeros(2, dtype=np.int64)
+            status = kernel.evaluate(
+                self._y, self._time, self._params, self._mode, self._efforts, self._targets, y_dot, *out, info
+            )
+            if status == kernel.STATUS_OK:  # else the numpy model below raises with the details
+                self._q[:], self._q_dot[:], self._q_ddot[:] = out[0], out[1], out[2]
+                if not check_only:
+                    self._tau[:] = out[3]
+                self._xi_dot = y_dot[7:13].copy()
+                return
         pose = pose_from_state(self.platform, self._y)
         ev = evaluate(
             self._model,
