@@ -63,11 +63,12 @@ PARAM_LAYOUT = {  # name: (offset, shape)
 PARAMS_SIZE = 188
 # Offsets of the blocks _evaluate reads straight from ``params`` (one array argument instead of
 # eight views: numba passes each array as its fields, so fewer arrays make a cheaper call).
-_BASE, _ANCHORS, _BETA, _INERTIA, _SERVO, _DIST, _WRENCH = (
-    PARAM_LAYOUT[name][0] for name in ("base", "anchors", "beta", "inertia_body", "servo", "dist", "wrench")
+_BASE, _ANCHORS, _BETA, _INERTIA, _SERVO, _DIST, _WRENCH, _PULSE = (
+    PARAM_LAYOUT[name][0] for name in ("base", "anchors", "beta", "inertia_body", "servo", "dist", "wrench", "pulse")
 )
 IO_LAYOUT = {"y": (0, (13,)), "efforts": (13, (6,)), "targets": (19, (6,)), "pending": (25, (6,)), "frame": (31, (2,))}
 IO_SIZE = 33
+_EFFORTS, _TARGETS, _PENDING, _FRAME = (IO_LAYOUT[name][0] for name in ("efforts", "targets", "pending", "frame"))
 
 
 # Columns of _evaluate's (3, _SMALL_COLS) scratch: R, R I_b, I_O, and the leg-mass terms M_P, F, G, M_P G.
@@ -139,7 +140,7 @@ def _evaluate(
     t,
     params,
     mode,
-    efforts,
+    io,
     targets,
     k_out,
     stage,
@@ -151,7 +152,8 @@ def _evaluate(
     returns a STATUS_* code (leg in info[0]). Whole arrays and row indices, not views: a view
     costs a reference count, an argument its fields.
 
-    ``params`` is the packed parameter vector (PARAM_LAYOUT), read at its offsets (``_BASE`` …);
+    ``params`` is the packed parameter vector (PARAM_LAYOUT), read at its offsets (``_BASE`` …),
+    ``io`` the packed state and command (IO_LAYOUT; the efforts are read from it);
     ``work`` is the tuple of scratch arrays from :func:`scratch`, so the hot loop allocates nothing.
     """
     # Scalars, not scratch arrays, for everything a leg reads: stores to memory that might alias
@@ -287,7 +289,7 @@ def _evaluate(
             j4 = rp2 * u0 - rp0 * u2
             j5 = rp0 * u1 - rp1 * u0
             l_dot = u0 * Pd0 + u1 * Pd1 + u2 * Pd2
-            tau = efforts[i] if mode == 1 else 0.0
+            tau = io[_EFFORTS + i] if mode == 1 else 0.0
             f = tau + dist_i
             pd2 = Pd0 * Pd0 + Pd1 * Pd1 + Pd2 * Pd2
             bias_i = (pd2 - l_dot * l_dot) * inv_l + u0 * Pb0 + u1 * Pb1 + u2 * Pb2
@@ -398,7 +400,7 @@ def _evaluate(
                     params[sv + 6 * S_STALL], params[sv + 6 * S_NOLOAD],
                 )  # fmt: skip
             elif mode == 1:
-                tau = efforts[i]
+                tau = io[_EFFORTS + i]
             else:
                 tau = 0.0
             Ia = params[_SERVO + 6 * S_ARM_INERTIA + i]
@@ -518,26 +520,33 @@ def evaluate(
     ``params`` is the packed parameter vector (PARAM_LAYOUT)."""
     k_out = np.zeros((1, 13))
     out = np.zeros((4, 6))
-    status = _evaluate(y, t, params, mode, efforts, targets, k_out, 0, out, info, scratch())
+    io = np.zeros(IO_SIZE)
+    io[_EFFORTS : _EFFORTS + 6] = efforts
+    status = _evaluate(y, t, params, mode, io, targets, k_out, 0, out, info, scratch())
     y_dot[:] = k_out[0]
     q[:], q_dot[:], q_ddot[:], tau_out[:] = out[0], out[1], out[2], out[3]
     return status
 
 
 @njit(cache=True, error_model="numpy")
-def _latch(targets, pending_pulses, pulse):  # pragma: no cover - compiled
-    """Targets from the pending pulses through the servos' own calibration (inverse eq. 2.51), clamped."""
+def _latch(targets, io, params):  # pragma: no cover - compiled
+    """Targets from the pending pulses (in ``io``) through the servos' own calibration (the pulse
+    table in ``params``; inverse eq. 2.51), clamped."""
     for i in range(6):
-        pw = min(max(pending_pulses[i], pulse[PULSE_MIN, i]), pulse[PULSE_MAX, i])
-        a = pulse[PULSE_HOME, i] + (pw - pulse[PULSE_PW0, i]) / pulse[PULSE_GAIN, i]
-        targets[i] = min(max(a, pulse[PULSE_AMIN, i]), pulse[PULSE_AMAX, i])
+        pw = min(max(io[_PENDING + i], params[_PULSE + 6 * PULSE_MIN + i]), params[_PULSE + 6 * PULSE_MAX + i])
+        a = (
+            params[_PULSE + 6 * PULSE_HOME + i]
+            + (pw - params[_PULSE + 6 * PULSE_PW0 + i]) / params[_PULSE + 6 * PULSE_GAIN + i]
+        )
+        targets[i] = min(max(a, params[_PULSE + 6 * PULSE_AMIN + i]), params[_PULSE + 6 * PULSE_AMAX + i])
 
 
 @njit(cache=True, error_model="numpy")
 def integrate_work():  # pragma: no cover - compiled
-    """Every buffer :func:`integrate_with` needs, so a caller stepping many times allocates once."""
-    return (scratch(), np.empty((4, 13)), np.empty(13), np.empty(4), np.array([0.0, 0.5, 0.5, 1.0]),
-            np.empty(13), np.empty(6), np.empty(2))  # fmt: skip
+    """Every buffer :func:`integrate_with` needs, so a caller stepping many times allocates once:
+    the evaluation's scratch, the RK4 rows (k₁…k₄, then the state being stepped), the stage state
+    and the latched servo targets."""
+    return scratch(), np.empty((5, 13)), np.empty(13), np.empty(6)
 
 
 @njit(cache=True, error_model="numpy")
@@ -556,16 +565,12 @@ def integrate(io, t0, h, n_sub, params, mode, out, info):  # pragma: no cover - 
 def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragma: no cover - compiled
     """:func:`integrate` on caller-owned ``buffers`` (from :func:`integrate_work`): the entry point of
     compiled loops that step the plant every tick (stewart_rt.analysis.compiled_runner)."""
-    pulse = params[146:188].reshape((7, 6))
-    y_io = io[0:13]
-    efforts = io[13:19]
-    targets_io = io[19:25]
-    pending = io[25:31]
-    frame_io = io[31:33]
-    work, k, tmp, stage_t, stage_h, y, targets, frame = buffers
-    y[:] = y_io
-    targets[:] = targets_io
-    frame[:] = frame_io
+    work, k, tmp, targets = buffers  # k rows 0..3: the stages' derivatives; row 4: the state
+    for j in range(13):
+        k[4, j] = io[j]
+    for i in range(6):
+        targets[i] = io[_TARGETS + i]
+    next_frame, period = io[_FRAME], io[_FRAME + 1]
     t = t0
     st = STATUS_OK
     # One call site of _evaluate for the 4·n_sub RK4 stages and the final describe pass: each
@@ -577,36 +582,24 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
         final = e == n_evals - 1
         if final:  # describe (and check) the final state; targets latch at the next sub-step
             for j in range(13):
-                tmp[j] = y[j]
+                tmp[j] = k[4, j]
             t_eval = t
             stage = 0
         else:
-            if s == 0 and mode == 2 and t >= frame[0] - 1e-12:
-                _latch(targets, pending, pulse)
-                while frame[0] <= t + 1e-12:
-                    frame[0] += frame[1]
-            stage_t[s] = t + stage_h[s] * h
+            if s == 0 and mode == 2 and t >= next_frame - 1e-12:
+                _latch(targets, io, params)
+                while next_frame <= t + 1e-12:
+                    next_frame += period
+            c = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)  # RK4's stage times
             if s == 0:
                 for j in range(13):
-                    tmp[j] = y[j]
+                    tmp[j] = k[4, j]
             else:
                 for j in range(13):
-                    tmp[j] = y[j] + stage_h[s] * h * k[s - 1, j]
-            t_eval = stage_t[s]
+                    tmp[j] = k[4, j] + c * h * k[s - 1, j]
+            t_eval = t + c * h
             stage = s
-        st = _evaluate(
-            tmp,
-            t_eval,
-            params,
-            mode,
-            efforts,
-            targets,
-            k,
-            stage,
-            out,
-            info,
-            work,
-        )
+        st = _evaluate(tmp, t_eval, params, mode, io, targets, k, stage, out, info, work)
         if final:
             break
         if st != STATUS_OK:
@@ -614,14 +607,16 @@ def integrate_with(io, t0, h, n_sub, params, mode, out, info, buffers):  # pragm
             return st
         if s == 3:
             for j in range(13):
-                y[j] += (h / 6.0) * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
-            qn = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6])
+                k[4, j] += (h / 6.0) * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
+            qn = math.sqrt(k[4, 3] * k[4, 3] + k[4, 4] * k[4, 4] + k[4, 5] * k[4, 5] + k[4, 6] * k[4, 6])
             for j in range(3, 7):
-                y[j] /= qn
+                k[4, j] /= qn
             t = t0 + (step + 1) * h
     info[1] = n_sub
     if st == STATUS_OK:
-        y_io[:] = y
-        targets_io[:] = targets
-        frame_io[:] = frame
+        for j in range(13):
+            io[j] = k[4, j]
+        for i in range(6):
+            io[_TARGETS + i] = targets[i]
+        io[_FRAME] = next_frame
     return st
