@@ -204,6 +204,8 @@ class Plant:
         self._out = np.zeros((4, 6))
         self._q, self._q_dot, self._q_ddot, self._tau = self._out
         self._info = np.zeros(2, dtype=np.int64)
+        self._eval_buffers: tuple | None = None  # for _evaluate_compiled, made at first use
+        self._eval_out = np.zeros((4, 6))
         self._time = 0.0
         self._payload_on = False
         self.reset(np.zeros(6))
@@ -432,11 +434,11 @@ class Plant:
             v = kernel.views(params, kernel.PARAM_LAYOUT)
             v["dist"][:] = 0.0
             v["wrench"][:] = 0.0
-            y_dot, info = np.empty(13), np.zeros(2, dtype=np.int64)
-            outs = [np.empty(6) for _ in range(4)]
+            io = np.zeros(kernel.IO_SIZE)
 
             def accel(tau: np.ndarray) -> np.ndarray:
-                status = kernel.evaluate(y, 0.0, params, MODE_EFFORT, tau, zero, y_dot, *outs, info)
+                io[:13], io[kernel.IO_LAYOUT["efforts"][0] : kernel.IO_LAYOUT["efforts"][0] + 6] = y, tau
+                status, y_dot = self._evaluate_compiled(io, params, MODE_EFFORT)
                 if status != kernel.STATUS_OK:  # outside the envelope: the numpy model says where
                     return evaluate(self._model, y, MODE_EFFORT, tau, zero, zero, zero).twist_dot
                 return y_dot[7:13].copy()
@@ -468,14 +470,23 @@ class Plant:
 
     # ------------------------------------------------------------------ engines
 
+    def _evaluate_compiled(self, io: np.ndarray, params: np.ndarray, mode: int, t: float = 0.0):
+        """(status, ẏ) of the compiled equations at ``io``'s state and command; q, q̇, q̈, τ land in
+        ``self._eval_out``. A step of zero sub-steps: its describe pass alone, through the same
+        compiled function as every step (a second entry point would cost seconds of first compile)."""
+        if self._eval_buffers is None:
+            self._eval_buffers = kernel.integrate_work()
+            self._eval_out = np.zeros((4, 6))
+        info = np.zeros(2, dtype=np.int64)
+        status = kernel.integrate_with(io, t, 0.0, 0, params, int(mode), self._eval_out, info, self._eval_buffers)
+        return status, self._eval_buffers[1][0]
+
     def _describe_now(self, check_only: bool = False) -> None:
         """Evaluate the equations at the current state (fills q, q̇, q̈, τ; checks the envelope)."""
         if self.engine == "numba":
-            y_dot, out, info = np.empty(13), np.empty((4, 6)), np.zeros(2, dtype=np.int64)
-            status = kernel.evaluate(
-                self._y, self._time, self._params, self._mode, self._efforts, self._targets, y_dot, *out, info
-            )
+            status, y_dot = self._evaluate_compiled(self._io.copy(), self._params, self._mode, self._time)
             if status == kernel.STATUS_OK:  # else the numpy model below raises with the details
+                out = self._eval_out
                 self._q[:], self._q_dot[:], self._q_ddot[:] = out[0], out[1], out[2]
                 if not check_only:
                     self._tau[:] = out[3]

@@ -260,9 +260,15 @@ def test_limp_servos_let_the_platform_sag_to_rest_and_pulses_lift_it_back(rotary
             time.sleep(1.0 / RATE_HZ)
         assert emulator.stats["plant_envelope_errors"] >= 1
         # The collapse twists the platform in yaw, one way or the other with the tick timing, so an
-        # arm may end above home as well as below: what holds is that it fell and every pot saw it.
-        assert emulator.plant.state().pose[2] < -0.02
-        assert np.all(np.abs(fb.actuator_positions - home) > 0.1)
+        # arm may end above home, below it, or passing through it: what holds on every branch is
+        # that it fell, and that the pots read where the arms lie now (at rest against the limit),
+        # up to the end of their travel, which spans the pulse range: compared as pulses, clipped.
+        truth = emulator.plant.state()
+        assert truth.pose[2] < -0.02
+        assert np.max(np.abs(fb.actuator_positions - home)) > 0.1
+        m = emulator.mapper
+        lies = np.clip(m.raw_pulses(truth.actuator_positions), m.pulse_min_us, m.pulse_max_us)
+        np.testing.assert_allclose(m.raw_pulses(fb.actuator_positions), lies, atol=20.0)  # µs, ≈ 0.02 rad
         fb = run_ticks(
             drv, drv.home_pulses_us, 300, until=lambda fb: np.max(np.abs(fb.actuator_positions - home)) < 0.01
         )
