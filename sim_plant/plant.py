@@ -476,7 +476,6 @@ class Plant:
         compiled function as every step (a second entry point would cost seconds of first compile)."""
         if self._eval_buffers is None:
             self._eval_buffers = kernel.integrate_work()
-            self._eval_out = np.zeros((4, 6))
         info = np.zeros(2, dtype=np.int64)
         status = kernel.integrate_with(io, t, 0.0, 0, params, int(mode), self._eval_out, info, self._eval_buffers)
         return status, self._eval_buffers[1][0]
