@@ -467,7 +467,7 @@ def _evaluate(
         a01 = s02 * s12 - s01 * s22
         a02 = s01 * s12 - s02 * s11
         det = s00 * a00 + s01 * a01 + s02 * a02
-        if not (det > 0.0 and s00 > 0.0):
+        if not (det > 0.0 and s00 > 0.0 and s00 * s11 - s01 * s01 > 0.0 and m > 0.0):  # PD (Sylvester), a mass
             info[0] = -1
             return STATUS_NOT_FINITE
         inv_det = 1.0 / det

@@ -263,6 +263,8 @@ def test_limp_servos_let_the_platform_sag_to_rest_and_pulses_lift_it_back(rotary
         # arm may end above home, below it, or passing through it: what holds on every branch is
         # that it fell, and that the pots read where the arms lie now (at rest against the limit),
         # up to the end of their travel, which spans the pulse range: compared as pulses, clipped.
+        time.sleep(5.0 / RATE_HZ)  # the platform lies still now: read the pots and the truth together
+        fb = drv.read()
         truth = emulator.plant.state()
         assert truth.pose[2] < -0.02
         assert np.max(np.abs(fb.actuator_positions - home)) > 0.1

@@ -71,7 +71,7 @@ def test_an_edited_callee_reaches_its_cached_caller_only_with_the_guard(tmp_path
 def test_an_unchanged_tree_keeps_its_cache_and_numba_cache_dir_is_covered(tmp_path):
     tree = _tree(tmp_path / "src", 1.0)
     cache = tmp_path / "cache"
-    env = {"NUMBA_CACHE_DIR": str(cache)}
+    env = {"NUMBA_CACHE_DIR": str(cache), "XDG_CACHE_HOME": str(tmp_path / "xdg")}
     packages = ("demo_kernels",)
     assert kernel_cache.drop_stale_kernel_caches(tree, env, packages) == 0  # nothing cached yet; stamps written
     # a cache file where numba's user-provided locator puts this folder's kernels
@@ -101,17 +101,38 @@ def test_index_files_look_where_numba_looks(tmp_path):
     start skips its plant-compile child only when the integrator's index is there."""
     tree = _tree(tmp_path / "src", 1.0)
     source = tree / "demo_kernels" / "caller.py"
+    name = f"caller.f-5.py{sys.version_info[0]}{sys.version_info[1]}.nbi"  # numba's index name
+    no_wide = {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
     local = tree / "demo_kernels" / "__pycache__"
     local.mkdir()
-    (local / "caller.f-5.py311.nbi").write_bytes(b"x")
-    assert kernel_cache.index_files(source, "f", {}) == [local / "caller.f-5.py311.nbi"]
+    (local / name).write_bytes(b"x")
+    (local / "caller.f-5.py27.nbi").write_bytes(b"x")  # another interpreter's index: not ours
+    assert kernel_cache.index_files(source, "f", no_wide) == [local / name]
     cache = tmp_path / "cache"
-    assert kernel_cache.index_files(source, "f", {"NUMBA_CACHE_DIR": str(cache)}) == []  # numba would not look beside
+    env = {**no_wide, "NUMBA_CACHE_DIR": str(cache)}
+    assert kernel_cache.index_files(source, "f", env) == []  # numba would not look beside the sources
     user = cache / f"demo_kernels_{hashlib.sha1(str(tree / 'demo_kernels').encode()).hexdigest()}"
     user.mkdir(parents=True)
-    (user / "caller.f-5.py311.nbi").write_bytes(b"x")
-    assert kernel_cache.index_files(source, "f", {"NUMBA_CACHE_DIR": str(cache)}) == [user / "caller.f-5.py311.nbi"]
-    assert kernel_cache.index_files(source, "g", {"NUMBA_CACHE_DIR": str(cache)}) == []
+    (user / name).write_bytes(b"x")
+    assert kernel_cache.index_files(source, "f", env) == [user / name]
+    assert kernel_cache.index_files(source, "g", env) == []
+
+
+def test_the_guard_covers_numbas_user_wide_folder_and_never_raises(tmp_path):
+    tree = _tree(tmp_path / "src", 1.0)
+    packages = ("demo_kernels",)
+    env = {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    assert kernel_cache.drop_stale_kernel_caches(tree, env, packages) == 0
+    assert not (tmp_path / "xdg").exists()  # no folder made in a home numba never used
+    wide = tmp_path / "xdg" / "numba" / f"demo_kernels_{hashlib.sha1(str(tree / 'demo_kernels').encode()).hexdigest()}"
+    wide.mkdir(parents=True)
+    (wide / "caller.f-5.py311.nbi").write_bytes(b"x")
+    _write_callee(tree, 2.0, bump=10)
+    assert kernel_cache.drop_stale_kernel_caches(tree, env, packages) == 1
+    stamp = tree / "demo_kernels" / "__pycache__" / kernel_cache.STAMP_NAME
+    stamp.write_bytes(b"\xff\xfe not text")  # a damaged stamp: counted as stale, never an exception
+    assert kernel_cache.drop_stale_kernel_caches(tree, env, packages) == 0
+    assert stamp.read_text() == kernel_cache.sources_fingerprint(tree, packages)
 
 
 def test_a_warm_start_needs_no_plant_compile_child(tmp_path, monkeypatch):

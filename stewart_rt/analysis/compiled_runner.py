@@ -2,7 +2,8 @@
 
 One call of :func:`closed_loop_kernel` runs every tick of a run without returning to Python:
 
-    reference row k → sensors (latency, noise, quantisation) → controller (control_law_kernel)
+    reference row k → sensors (latency, noise, quantisation) → controller (the table's model,
+    ReferenceTable.model, and control_law_kernel)
     → servo command α_base + τ/k (α_d or α_meas) and eq. 2.51 pulses (rotary) or leg forces (prismatic)
     → plant RK4 sub-steps (sim_plant.kernel.integrate_with)
 
@@ -25,6 +26,7 @@ form: :func:`prepare_case` refuses them with a one-line error.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -84,9 +86,12 @@ class ReferenceTable:
             ok = np.empty(self.rows, dtype=np.bool_)
             _model_table(mode, self.pose, self.pose_rate, self.jacobian, self.jacobian_dot, consts, consts_unit,
                          mats, vecs, ok)  # fmt: skip
-            if len(self.models) >= _MODELS_KEPT:  # 6–12 MB each for 10 s at 1 kHz
-                self.models.pop(next(iter(self.models)))
-            hit = self.models[key] = (mats, vecs, ok)
+            # Ensembles call this from several threads: two may compute the same model (equal
+            # results, harmless); the eviction and the insert must not interleave.
+            with _MODELS_LOCK:
+                while len(self.models) >= _MODELS_KEPT:  # 6–12 MB each for 10 s at 1 kHz
+                    self.models.pop(next(iter(self.models)))
+                hit = self.models.setdefault(key, (mats, vecs, ok))
         return hit
 
     @classmethod
@@ -125,6 +130,7 @@ def _model_table(mode, r_pose, r_rate, r_jx, r_jxd, consts, consts_unit, mats, v
 
 
 _MODELS_KEPT = 4  # per table: sweeps use one model (the nominal one), a few at most
+_MODELS_LOCK = threading.Lock()
 
 _TABLES: dict[int, tuple[list, ReferenceTable]] = {}  # id(list) → (the list, kept alive so its id stays its own; table)
 _TABLES_KEPT = 16

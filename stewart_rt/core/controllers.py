@@ -316,8 +316,9 @@ class Controller:
         """Everything :func:`control_step_kernel` takes besides the reference, the reading, dt and
         the output: (mode, model constants, unit-payload constants, packed gains, velocity filter
         Hz, PD force units, effort limit, adaptation, state). For compiled loops that step this
-        controller (stewart_rt.core.step, stewart_rt.analysis.compiled_runner): the state is this
-        controller's own array, the kernel advances it, so telemetry stays current."""
+        controller (stewart_rt.core.step; stewart_rt.analysis.compiled_runner, which takes the
+        model constants to its table's model and the rest to :func:`control_law_kernel`): the
+        state is this controller's own array, the kernel advances it, so telemetry stays current."""
         g = self.gains
         return (
             self._mode,
