@@ -366,9 +366,37 @@ def test_a_flood_makes_the_intake_rest_and_the_newest_setpoint_still_arrives(mak
     assert bus.counters.intake_cpu_ns >= 2_000_000 * bus.counters.setpoints_received
 
 
+class CostlyEStopPorts(LoopbackPorts):
+    """Each e-stop payload costs 2 ms of CPU on its intake thread, twice its share per window."""
+
+    def on_estop_payload(self, payload: bytes) -> None:
+        until = time.thread_time_ns() + 2_000_000
+        while time.thread_time_ns() < until:
+            pass
+        super().on_estop_payload(payload)
+
+
+def test_a_flood_on_the_estop_key_engages_rests_its_intake_and_drops_nothing(make_bus, sessions):
+    """Issue 16: junk on cmd/estop costs the GIL only the commands' share. Zenoh's FIFO holds the
+    sender's link instead of dropping, so the engage behind 150 junk payloads arrives; and since
+    it could wait there, the intake engages the e-stop itself as soon as it must rest."""
+    ports, bus, endpoint = make_bus(ports_type=CostlyEStopPorts)
+    pub = publisher(sessions(endpoint), bus.keys.estop)
+    for _ in range(150):
+        pub.put(b"{not an e-stop")
+    pub.put(encode(EStop(stamp_ns=time.time_ns(), engage=True, source="test", reason="behind the flood")))
+    assert wait_until(lambda: ports.estop, timeout_s=5)  # well before the 151st payload is read
+    assert bus.counters.estops_received < 151
+    assert wait_until(lambda: bus.counters.estops_received == 151, timeout_s=30)  # none dropped
+    assert wait_until(lambda: ports.counters.estops_engaged >= 2, timeout_s=5)  # the flood's and the real one
+    assert bus.counters.intake_rests > 0
+    assert bus.counters.intake_cpu_ns >= 2_000_000 * 151
+    assert any("flood on cmd/estop" in e.message for e in ports.events.cursor(from_start=True).read_from_non_rt())
+
+
 def test_stop_wakes_the_intake_threads_waiting_in_zenoh(make_bus):
     _, bus, _ = make_bus()
     threads = list(bus._intakes)
-    assert len(threads) == 2 and all(t.is_alive() for t in threads)
+    assert len(threads) == 4 and all(t.is_alive() for t in threads)
     bus.stop()
     assert not any(t.is_alive() for t in threads)

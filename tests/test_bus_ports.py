@@ -101,6 +101,10 @@ class LoopbackPorts:
         self.inputs.on_estop_payload(payload)
         self._apply_estop()
 
+    def on_estop_flood(self) -> None:
+        self.inputs.on_estop_flood()
+        self._apply_estop()
+
     def on_release_payload(self, payload: bytes) -> None:
         self.inputs.on_release_payload(payload)
         self._apply_estop()

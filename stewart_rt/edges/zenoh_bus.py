@@ -3,14 +3,14 @@
 Keys live under ``stewart/<name>/`` (:class:`Keys`; the full table is in docs/zenoh.md):
 
 - inputs ``cmd/setpoint``, ``cmd/estop``, ``cmd/release`` and ``state/pose_measured`` (an
-  external tracker). Zenoh's callback thread only measures each payload (no copy) and refuses one
-  over :data:`~stewart_rt.msgs.messages.MAX_INPUT_PAYLOAD_BYTES` before anything reads it
-  (``oversized``). E-stop engages and releases are small and go to ``ports.on_estop_payload`` /
-  ``on_release_payload`` at once, never queued, so a flood elsewhere cannot delay or drop them.
-  Setpoints and tracker poses go into bounded queues (newest kept; the oldest dropped and counted
-  as ``dropped``) that an intake thread drains into ``ports.on_*_payload(bytes)``, which decode,
-  validate and hand over through :mod:`stewart_rt.rt.handoff`: the control loop never waits on
-  Zenoh, and no input holds the GIL for longer than one bounded decode (tens of µs);
+  external tracker). Each waits in a bounded channel of Zenoh's own, in Rust, without the GIL,
+  and one intake thread per key takes it (``_run_intake``): a payload over
+  :data:`~stewart_rt.msgs.messages.MAX_INPUT_PAYLOAD_BYTES` is refused on its length before
+  anything reads it (``oversized``), the rest go to ``ports.on_*_payload(bytes)``, which decode,
+  validate and hand over through :mod:`stewart_rt.rt.handoff`. Each intake thread keeps to a CPU
+  share, so no flood holds the GIL the loop needs for more than that share. Setpoints and poses
+  wait in rings that keep the newest; e-stop engages and releases wait in FIFOs that never drop:
+  a full one holds Zenoh's receive task, which slows the sender's link instead of losing an engage;
 - outputs, from one publisher thread, all with congestion control BLOCK: ``state/telemetry``
   (every tick by default, or decimated to ``telemetry_rate_hz`` on the rows' own stamps),
   ``state/status`` (on new events and state changes, and at 1 Hz) and ``state/events`` (one
@@ -136,6 +136,7 @@ class Ports(Protocol):
     def on_setpoint_payload(self, payload: bytes) -> None: ...
     def on_estop_payload(self, payload: bytes) -> None: ...
     def on_release_payload(self, payload: bytes) -> None: ...
+    def on_estop_flood(self) -> None: ...
     def on_input_refused(self, kind: str, reason: str, message: str, count: int = 1) -> None: ...
     def on_input_idle(self) -> None: ...
     def on_pose_payload(self, payload: bytes) -> None: ...
@@ -161,8 +162,28 @@ class BusCounters:
     events_published: int = 0
     queries_answered: int = 0
     publish_cpu_ns: int = 0  # bus-thread CPU time spent turning rows into messages and putting them
-    intake_cpu_ns: int = 0  # intake-thread CPU time spent decoding and checking setpoints and poses
-    intake_rests: int = 0  # times the intake used its CPU share and rested (a flood; the queues drop)
+    intake_cpu_ns: int = 0  # intake-thread CPU time spent decoding and checking inputs
+    intake_rests: int = 0  # times an intake used its CPU share and rested (a flood: rings drop, FIFOs hold the link)
+
+
+class CpuBudget:
+    """A share of the CPU over fixed windows, spent by several threads in turn (under their lock)."""
+
+    def __init__(self, share: float, window_s: float):
+        self.window_ns = int(window_s * 1e9)
+        self.budget_ns = int(share * self.window_ns)
+        self._window_end_ns = 0
+        self._spent_ns = 0
+
+    def rest_ns(self, now_ns: int) -> int:
+        """How long to rest before spending more: 0 to go ahead, else until the window ends."""
+        if now_ns >= self._window_end_ns:
+            self._window_end_ns, self._spent_ns = now_ns + self.window_ns, 0
+            return 0
+        return self._window_end_ns - now_ns if self._spent_ns >= self.budget_ns else 0
+
+    def spend(self, ns: int) -> None:
+        self._spent_ns += ns
 
 
 class ZenohBus:
@@ -173,9 +194,12 @@ class ZenohBus:
     #: Setpoints and tracker poses waiting for their intake thread in Zenoh's own ring (beyond this,
     #: Zenoh drops the oldest without Python, uncounted; ``intake_rests`` shows such a flood).
     QUEUE_LENGTH = 64
+    #: E-stop engages and releases waiting in Zenoh's FIFO: beyond this, Zenoh's receive task waits
+    #: (nothing is dropped), so an engage behind a flood on its key waits at most this many payloads.
+    COMMAND_QUEUE_LENGTH = 64
     #: The publisher thread calls ``ports.on_input_idle`` this often (rejection summaries).
     IDLE_PERIOD_S = 0.25
-    #: Each intake thread's share of the CPU (and so of the GIL the loop needs) over each window.
+    #: The intake threads' share of the CPU (and so of the GIL the loop needs) over each window, together.
     #: A flood that would take more waits in the bounded rings, which drop the oldest; a real
     #: stream (1 kHz of setpoints at ~40 µs each is 4 %) never reaches it.
     INTAKE_CPU_SHARE = 0.1
@@ -202,8 +226,13 @@ class ZenohBus:
         self._events = ports.events.cursor(from_start=True)
         self._next_due_ns = 0
         self._intakes: list[threading.Thread] = []
-        # The two intake threads call the ports one at a time, as one thread did.
+        self._intake_subs: list[Any] = []
+        # The intake threads call the ports one at a time, and spend one CPU budget.
         self._intake_lock = threading.Lock()
+        # E-stop commands and the streams (setpoints, poses) each have their own: a setpoint flood
+        # cannot delay an engage.
+        self._command_budget = CpuBudget(self.INTAKE_CPU_SHARE, self.INTAKE_WINDOW_S)
+        self._stream_budget = CpuBudget(self.INTAKE_CPU_SHARE, self.INTAKE_WINDOW_S)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> ZenohBus:
@@ -229,8 +258,6 @@ class ZenohBus:
         self._events_pub = s.declare_publisher(k.events, priority=zenoh.Priority.DATA_HIGH, **reliable)
         self._declared += [self._telemetry_pub, self._status_pub, self._events_pub]
         self._declared += [
-            s.declare_subscriber(k.estop, self._direct("estop", self.ports.on_estop_payload, "estops_received")),
-            s.declare_subscriber(k.release, self._direct("release", self._release_port(), "releases_received")),
             s.declare_queryable(k.query_status, self._answer(k.query_status, lambda: encode(self._status()))),
             s.declare_queryable(k.query_config, self._answer(k.query_config, lambda: _json(self.ports.config_json()))),
             s.declare_queryable(k.query_gains, self._answer(k.query_gains, lambda: _json(self.ports.gains_json()))),
@@ -239,18 +266,25 @@ class ZenohBus:
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"zenoh-bus-{k.name}", daemon=True)
         self._thread.start()
-        # Setpoints and poses wait in Zenoh's rings, not in Python callbacks: a flood costs the GIL
+        # Every input waits in a channel of Zenoh's, not in a Python callback: a flood costs the GIL
         # only for what the intake threads take, within their CPU share (``_run_intake``).
-        self._intakes = []
-        for kind, key, port, counter in (
-            ("setpoint", k.setpoint, self.ports.on_setpoint_payload, "setpoints_received"),
-            ("pose", k.pose_measured, self.ports.on_pose_payload, "poses_received"),
+        ring, fifo = (
+            zenoh.handlers.RingChannel(self.QUEUE_LENGTH),
+            zenoh.handlers.FifoChannel(self.COMMAND_QUEUE_LENGTH),
+        )
+        self._intakes, self._intake_subs = [], []
+        commands, streams = self._command_budget, self._stream_budget
+        for kind, key, port, counter, channel, budget in (
+            ("estop", k.estop, self.ports.on_estop_payload, "estops_received", fifo, commands),
+            ("release", k.release, self._release_port(), "releases_received", fifo, commands),
+            ("setpoint", k.setpoint, self.ports.on_setpoint_payload, "setpoints_received", ring, streams),
+            ("pose", k.pose_measured, self.ports.on_pose_payload, "poses_received", ring, streams),
         ):
-            sub = s.declare_subscriber(key, zenoh.handlers.RingChannel(self.QUEUE_LENGTH))
-            self._declared.append(sub)
+            sub = s.declare_subscriber(key, channel)
+            self._intake_subs.append(sub)
             t = threading.Thread(
                 target=self._run_intake,
-                args=(kind, sub, port, counter),
+                args=(kind, sub.handler, port, counter, budget),
                 name=f"zenoh-{kind}-{k.name}",
                 daemon=True,
             )
@@ -261,11 +295,12 @@ class ZenohBus:
     def stop(self) -> None:
         """Publish a last status, undeclare everything and close the session (idempotent)."""
         self._stop.set()
-        if self.session is not None:
-            # An intake thread waits in recv(); an empty put to this session alone wakes it to exit.
-            for key in (self.keys.setpoint, self.keys.pose_measured):
-                with contextlib.suppress(Exception):
-                    self.session.put(key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        # An intake thread waits in its handler's recv(): undeclaring the subscriber closes the
+        # channel, which wakes it (and frees a receive task held by a full FIFO).
+        for sub in self._intake_subs:
+            with contextlib.suppress(Exception):
+                sub.undeclare()
+        self._intake_subs = []
         for t in (self._thread, *self._intakes):
             if t is not None:
                 t.join(timeout=5.0)
@@ -302,21 +337,6 @@ class ZenohBus:
             refuse(kind, "oversized", f"{kind} payload of {size} bytes over the {MAX_INPUT_PAYLOAD_BYTES}-byte limit")
         return True
 
-    def _direct(self, kind: str, port: Callable[[bytes], None], counter: str):
-        """E-stop keys: handled on the callback thread at once (small, bounded decode)."""
-        counters = self.counters
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            setattr(counters, counter, getattr(counters, counter) + 1)
-            try:
-                if not self._oversized(sample, kind):
-                    port(sample.payload.to_bytes())
-            except Exception as exc:  # a port must never raise; if it does, count it, keep the bus up
-                counters.handler_errors += 1
-                log.error("%s handler failed: %s", counter, exc)
-
-        return on_sample
-
     def _release_port(self) -> Callable[[bytes], None]:
         port = getattr(self.ports, "on_release_payload", None)
         if port is not None:
@@ -328,46 +348,49 @@ class ZenohBus:
 
         return refuse
 
-    def _run_intake(self, kind: str, sub: Any, port: Callable[[bytes], None], counter: str) -> None:
-        """Take setpoints (or poses) from Zenoh's ring into the ports, newest last.
+    def _run_intake(
+        self, kind: str, handler: Any, port: Callable[[bytes], None], counter: str, budget: CpuBudget
+    ) -> None:
+        """Take one key's payloads from Zenoh's channel into the ports, in arrival order.
 
-        ``recv`` waits in Zenoh without the GIL. The thread keeps to ``INTAKE_CPU_SHARE`` of each
-        ``INTAKE_WINDOW_S``: past it, it sleeps (letting go of the GIL) to the end of the window,
-        and Zenoh's ring keeps only the newest meanwhile. Decoding a hostile flood at line rate
-        would otherwise hold the GIL most of the time, and the loop waits for the GIL every tick.
+        ``recv`` waits in Zenoh without the GIL. The intake threads of a group (e-stop commands;
+        setpoints and poses) share one CPU budget, ``INTAKE_CPU_SHARE`` of each
+        ``INTAKE_WINDOW_S``: once it is spent, a thread sleeps (letting go of the GIL) to the end
+        of the window; meanwhile a ring keeps only the newest and a FIFO holds Zenoh's receive
+        task. Decoding a hostile flood at line rate would otherwise hold the GIL most of the time,
+        and the loop waits for the GIL every tick. An e-stop intake that must rest engages the
+        e-stop first (``ports.on_estop_flood``): an engage may wait behind the flood.
         """
         counters = self.counters
-        window_ns = int(self.INTAKE_WINDOW_S * 1e9)
-        budget_ns = int(self.INTAKE_CPU_SHARE * window_ns)
-        window_end = time.monotonic_ns() + window_ns
-        cpu_at_window = time.thread_time_ns()
+        flooded = getattr(self.ports, "on_estop_flood", None) if kind == "estop" else None
         while not self._stop.is_set():
             try:
-                sample = sub.recv()
-            except Exception as exc:  # the session closed under us
+                sample = handler.recv()
+            except Exception as exc:  # the subscriber was undeclared (stop) or the session closed
                 if not self._stop.is_set():
                     log.error("%s intake stopped: %s", kind, exc)
                 return
-            if self._stop.is_set():
-                return
-            cpu_before = time.thread_time_ns()
             setattr(counters, counter, getattr(counters, counter) + 1)
-            try:
+            while not self._stop.is_set():
                 with self._intake_lock:
-                    if not self._oversized(sample, kind):
-                        port(sample.payload.to_bytes())
-            except Exception as exc:  # a port must never raise; if it does, count it, keep the bus up
-                counters.handler_errors += 1
-                log.error("%s handler failed: %s", kind, exc)
-            cpu_now = time.thread_time_ns()
-            counters.intake_cpu_ns += cpu_now - cpu_before
-            now_ns = time.monotonic_ns()
-            if now_ns >= window_end:
-                window_end, cpu_at_window = now_ns + window_ns, cpu_now
-            elif cpu_now - cpu_at_window > budget_ns:
+                    rest_ns = budget.rest_ns(time.monotonic_ns())
+                    if rest_ns == 0:
+                        cpu_before = time.thread_time_ns()
+                        try:
+                            if not self._oversized(sample, kind):
+                                port(sample.payload.to_bytes())
+                        except Exception as exc:  # a port must never raise; count it, keep the bus up
+                            counters.handler_errors += 1
+                            log.error("%s handler failed: %s", kind, exc)
+                        spent = time.thread_time_ns() - cpu_before
+                        budget.spend(spent)
+                        counters.intake_cpu_ns += spent
+                        break
                 counters.intake_rests += 1
-                time.sleep((window_end - now_ns) * 1e-9)
-                window_end, cpu_at_window = time.monotonic_ns() + window_ns, time.thread_time_ns()
+                if flooded is not None:
+                    with self._intake_lock:
+                        flooded()
+                time.sleep(rest_ns * 1e-9)
 
     def _call_idle(self) -> None:
         """``ports.on_input_idle`` (rejection summaries), from the publisher thread, between intakes."""

@@ -246,6 +246,9 @@ class Daemon:
     def on_estop_payload(self, payload: bytes) -> None:
         self.inputs.on_estop_payload(payload)
 
+    def on_estop_flood(self) -> None:
+        self.inputs.on_estop_flood()
+
     def on_release_payload(self, payload: bytes) -> None:
         self.inputs.on_release_payload(payload)
 

@@ -142,6 +142,13 @@ class CommandInputs:
             self.counters.estops_engaged += 1
             self.estop.engage(_note(msg))
 
+    def on_estop_flood(self) -> None:
+        """The bus's e-stop intake used its CPU share with payloads still waiting: one of them may be
+        an engage, so engage now (fail safe; whoever can flood cmd/estop can engage it anyway)."""
+        with self._lock:
+            self.counters.estops_engaged += 1
+            self.estop.engage("by the bus: a flood on cmd/estop, an engage may be waiting behind it")
+
     def on_release_payload(self, payload: bytes) -> None:
         """``cmd/release``: a fresh release (an engage sent here is still an engage)."""
         now = self._wall_ns()
