@@ -1,7 +1,6 @@
 """The receive side of the daemon's ports: what comes in from the bus, checked before the loop sees it.
 
-Runs on the bus's threads (the intake thread for setpoints and tracker poses, Zenoh's callback
-thread for e-stop keys), never on the loop thread. Every input is bounded before it is decoded
+Runs on the bus's intake threads (one per input key), never on the loop thread. Every input is bounded before it is decoded
 (:data:`~stewart_rt.msgs.messages.MAX_INPUT_PAYLOAD_BYTES`), then validated, then handed over
 through :mod:`stewart_rt.rt.handoff` or the :class:`~stewart_rt.core.safety.EStopLatch`:
 
