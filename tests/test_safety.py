@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from stewart_rt.core import kinematics as kin
-from stewart_rt.core.motion import MIN_JERK_PEAK_ACCEL, MIN_JERK_PEAK_SPEED, QuinticMove, move_duration
+from stewart_rt.core.motion import (
+    MIN_JERK_PEAK_ACCEL,
+    MIN_JERK_PEAK_SPEED,
+    QuinticMove,
+    feasible_quintic,
+    move_duration,
+)
 from stewart_rt.core.pwm import PulseMapper
 from stewart_rt.core.safety import MotionSupervisor, Rejection, SafetyConfig, SetpointValidator
 from stewart_rt.msgs.messages import Setpoint
@@ -96,6 +102,36 @@ def test_move_duration_respects_limits():
     assert np.all(np.abs(v) <= vmax * (1 + 1e-6))
     assert np.all(np.abs(a) <= amax * (1 + 1e-6))
     assert MIN_JERK_PEAK_SPEED == pytest.approx(1.875) and MIN_JERK_PEAK_ACCEL == pytest.approx(10 / np.sqrt(3))
+
+
+def test_the_compiled_replan_is_the_first_duration_of_its_search_inside_the_limits():
+    """feasible_quintic tries the min-jerk duration plus the braking time, then ×1.25, 16 times: it
+    returns the first try whose peaks are within 0.99 of the limits, else the best try (a quintic
+    from a fast start may overshoot at any length; the per-tick check in _step holds the limits)."""
+    rng = np.random.default_rng(3)
+    vmax = np.array([0.1] * 3 + [1.5] * 3)
+    amax = np.array([1.0] * 3 + [10.0] * 3)
+
+    def excess(T, p0, v0, a0, p1):
+        peak_v, peak_a = QuinticMove.plan(p0, v0, a0, p1, T).peaks()
+        return max(np.max(peak_v / vmax), np.max(peak_a / amax))
+
+    outcomes = {"first": 0, "grown": 0, "best": 0}
+    for _ in range(200):
+        p0, p1 = rng.uniform(-0.03, 0.03, 6), rng.uniform(-0.03, 0.03, 6)
+        v0, a0 = rng.uniform(-1, 1, 6) * vmax, rng.uniform(-1, 1, 6) * amax
+        coeffs = np.empty((6, 6))
+        T = feasible_quintic(p0, v0, a0, p1, vmax, amax, 0.95, 0.99, 1.25, 16, 65, coeffs)
+        move = QuinticMove(t0=0.0, duration_s=T, coeffs=coeffs, goal=p1)
+        assert np.allclose(move.sample(0.0)[0], p0) and np.allclose(move.sample(T)[0], p1)
+        first = move_duration(p1 - p0, 0.95 * vmax, 0.95 * amax) + np.max(np.abs(v0) / (0.95 * amax))
+        tries = [first * 1.25**k for k in range(16)]
+        excesses = [excess(t, p0, v0, a0, p1) for t in tries]
+        inside = [k for k, e in enumerate(excesses) if e <= 0.99]
+        k = inside[0] if inside else int(np.argmin(excesses))
+        assert T == pytest.approx(tries[k], rel=1e-9)
+        outcomes["best" if not inside else "first" if k == 0 else "grown"] += 1
+    assert all(n > 10 for n in outcomes.values()), outcomes  # every branch of the search ran
 
 
 def run_supervisor(sup, t_end, dt=0.002, t0=0.0):

@@ -20,10 +20,8 @@ MIN_JERK_PEAK_ACCEL = 5.773502691896258  # max of d²s/dτ², = 10/√3
 
 def move_duration(delta: np.ndarray, max_speed: np.ndarray, max_accel: np.ndarray, minimum_s: float = 0.05) -> float:
     """Shortest min-jerk duration over all axes that keeps speed and acceleration within limits."""
-    d = np.abs(delta)
-    t_speed = MIN_JERK_PEAK_SPEED * d / max_speed
-    t_accel = np.sqrt(MIN_JERK_PEAK_ACCEL * d / max_accel)
-    return float(max(minimum_s, np.max(t_speed), np.max(t_accel)))
+    f = lambda x: np.ascontiguousarray(x, dtype=np.float64)  # noqa: E731
+    return float(_move_duration_kernel(f(delta), f(max_speed), f(max_accel), float(minimum_s)))
 
 
 @dataclass(frozen=True)
@@ -80,10 +78,15 @@ class QuinticMove:
 @njit(cache=True)
 def _quintic_coeffs(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.ndarray, T: float) -> np.ndarray:
     """Standard quintic boundary solution, per axis (end velocity and acceleration zero)."""
-    n = p0.shape[0]
-    c = np.empty((n, 6))
+    c = np.empty((p0.shape[0], 6))
+    _quintic_coeffs_into(p0, v0, a0, p1, T, c)
+    return c
+
+
+@njit(cache=True)
+def _quintic_coeffs_into(p0, v0, a0, p1, T, c):  # pragma: no cover - compiled
     T2, T3 = T * T, T * T * T
-    for i in range(n):
+    for i in range(p0.shape[0]):
         d = p1[i] - p0[i]
         c[i, 0] = p0[i]
         c[i, 1] = v0[i]
@@ -91,7 +94,6 @@ def _quintic_coeffs(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.ndarr
         c[i, 3] = (20 * d - 12 * v0[i] * T - 3 * a0[i] * T2) / (2 * T3)
         c[i, 4] = (-30 * d + 16 * v0[i] * T + 3 * a0[i] * T2) / (2 * T3 * T)
         c[i, 5] = (12 * d - 6 * v0[i] * T - a0[i] * T2) / (2 * T3 * T2)
-    return c
 
 
 @njit(cache=True)
@@ -109,14 +111,72 @@ def _quintic_eval(c: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray, np
 def _quintic_peaks(c: np.ndarray, T: float, samples: int) -> tuple[np.ndarray, np.ndarray]:
     n = c.shape[0]
     peak_v, peak_a = np.zeros(n), np.zeros(n)
+    _quintic_peaks_into(c, T, samples, peak_v, peak_a)
+    return peak_v, peak_a
+
+
+@njit(cache=True)
+def _quintic_peaks_into(c, T, samples, peak_v, peak_a):  # pragma: no cover - compiled
+    for i in range(c.shape[0]):
+        peak_v[i] = 0.0
+        peak_a[i] = 0.0
     for k in range(samples):
         tau = T * k / (samples - 1)
-        for i in range(n):
+        for i in range(c.shape[0]):
             v = c[i, 1] + tau * (2 * c[i, 2] + tau * (3 * c[i, 3] + tau * (4 * c[i, 4] + tau * 5 * c[i, 5])))
             a = 2 * c[i, 2] + tau * (6 * c[i, 3] + tau * (12 * c[i, 4] + tau * 20 * c[i, 5]))
             peak_v[i] = max(peak_v[i], abs(v))
             peak_a[i] = max(peak_a[i], abs(a))
-    return peak_v, peak_a
+
+
+@njit(cache=True)
+def _move_duration_kernel(delta, max_speed, max_accel, minimum_s):  # pragma: no cover - compiled
+    t = minimum_s
+    for i in range(delta.shape[0]):
+        d = abs(delta[i])
+        t = max(t, MIN_JERK_PEAK_SPEED * d / max_speed[i], math.sqrt(MIN_JERK_PEAK_ACCEL * d / max_accel[i]))
+    return t
+
+
+@njit(cache=True)
+def feasible_quintic(
+    p0, v0, a0, p1, max_speed, max_accel, margin, accept, grow, tries, samples, coeffs
+):  # pragma: no cover - compiled; held to the limits by tests/test_safety.py
+    """The shortest quintic from (p0, v0, a0) to rest at p1 found inside the limits, into ``coeffs``;
+    returns its duration.
+
+    It starts from the rest-to-rest min-jerk duration at ``margin`` × the limits plus the time to
+    brake from v0, and grows it by ``grow`` until the peaks (on ``samples`` points) are within
+    ``accept`` × the limits, for at most ``tries``; else the best one tried. One compiled call:
+    the search in numpy cost up to 0.3 ms a replan, and a stream of new targets replans every tick.
+    """
+    n = p0.shape[0]
+    delta = np.empty(n)
+    vmax = np.empty(n)
+    amax = np.empty(n)
+    stop = 0.0
+    for i in range(n):
+        delta[i] = p1[i] - p0[i]
+        vmax[i] = max_speed[i] * margin
+        amax[i] = max_accel[i] * margin
+        stop = max(stop, abs(v0[i]) / amax[i])
+    duration = _move_duration_kernel(delta, vmax, amax, 0.05) + stop
+    peak_v = np.empty(n)
+    peak_a = np.empty(n)
+    best, best_excess = duration, math.inf
+    for _ in range(tries):
+        _quintic_coeffs_into(p0, v0, a0, p1, duration, coeffs)
+        _quintic_peaks_into(coeffs, duration, samples, peak_v, peak_a)
+        excess = 0.0
+        for i in range(n):
+            excess = max(excess, peak_v[i] / max_speed[i], peak_a[i] / max_accel[i])
+        if excess <= accept:
+            return duration
+        if excess < best_excess:
+            best, best_excess = duration, excess
+        duration *= grow
+    _quintic_coeffs_into(p0, v0, a0, p1, best, coeffs)
+    return best
 
 
 @njit(cache=True)
@@ -148,5 +208,8 @@ def warm_up() -> None:
     z = np.zeros(6)
     move = QuinticMove.plan(z, z, z, np.ones(6), 1.0)
     move.sample(0.5)
+    move.peaks()
+    feasible_quintic(z, z, z, np.ones(6), np.ones(6), np.ones(6), 0.95, 0.99, 1.25, 16, 65, np.empty((6, 6)))
+    move_duration(np.ones(6), np.ones(6), np.ones(6))
     move.peaks()
     limited_step(z, z, z, 1e-3, 1e-3, np.ones(6), np.ones(6), True, np.empty(6))

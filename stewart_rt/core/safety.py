@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from stewart_rt.core.geometry import Platform
-from stewart_rt.core.motion import QuinticMove, limited_step, move_duration, warm_up
+from stewart_rt.core.motion import QuinticMove, feasible_quintic, limited_step, warm_up
 from stewart_rt.core.pwm import PulseMapper
 from stewart_rt.core.reachability import ReachabilityChecker
 
@@ -371,23 +371,15 @@ class MotionSupervisor:
         self.target = np.array(goal, dtype=float)
 
     def _feasible_move(self, goal: np.ndarray, t0: float) -> QuinticMove:
-        """The shortest quintic from the current state to rest at ``goal`` found inside the limits."""
-        vmax, amax = self.max_speed * self.PLAN_MARGIN, self.max_accel * self.PLAN_MARGIN
-        # A move that starts while moving needs room to brake: add the stopping time.
-        duration = move_duration(goal - self._p, vmax, amax) + float(np.max(np.abs(self._v) / amax))
-        best: QuinticMove | None = None
-        best_excess = np.inf
-        for _ in range(16):
-            move = QuinticMove.plan(self._p, self._v, self._a, goal, duration, t0)
-            peak_v, peak_a = move.peaks()
-            excess = max(float(np.max(peak_v / self.max_speed)), float(np.max(peak_a / self.max_accel)))
-            if excess <= 0.99:
-                return move
-            if excess < best_excess:
-                best, best_excess = move, excess
-            duration *= 1.25
-        assert best is not None
-        return best  # the per-tick check in _step keeps the limits
+        """The shortest quintic from the current state to rest at ``goal`` found inside the limits
+        (from the limits × PLAN_MARGIN plus the time to brake, ×1.25 until within 0.99 of them)."""
+        # C-contiguous float64 always: another layout would compile a new kernel inside the loop.
+        p0, v0, a0, goal = (np.ascontiguousarray(x, dtype=np.float64) for x in (self._p, self._v, self._a, goal))
+        coeffs = np.empty((goal.shape[0], 6))
+        vmax, amax = self.max_speed, self.max_accel
+        duration = feasible_quintic(p0, v0, a0, goal, vmax, amax, self.PLAN_MARGIN, 0.99, 1.25, 16, 65, coeffs)
+        # If no duration tried was within 0.99, this is the best one: the per-tick check in _step keeps the limits.
+        return QuinticMove(t0=t0, duration_s=float(duration), coeffs=coeffs, goal=goal.copy())
 
     def _watchdog(self, now_s: float) -> None:
         if self._last_setpoint_s is None or self.state == "estop" or self._trajectory is not None:

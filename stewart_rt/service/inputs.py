@@ -1,8 +1,8 @@
 """The receive side of the daemon's ports: what comes in from the bus, checked before the loop sees it.
 
-Runs on the bus's intake threads (one per input key), never on the loop thread. Every input is bounded before it is decoded
-(:data:`~stewart_rt.msgs.messages.MAX_INPUT_PAYLOAD_BYTES`), then validated, then handed over
-through :mod:`stewart_rt.rt.handoff` or the :class:`~stewart_rt.core.safety.EStopLatch`:
+Runs on the bus's intake threads (one per input key), never on the loop thread. Every input is
+bounded before it is decoded (:data:`~stewart_rt.msgs.messages.MAX_INPUT_PAYLOAD_BYTES`), then
+validated, then handed over through :mod:`stewart_rt.rt.handoff` or the :class:`~stewart_rt.core.safety.EStopLatch`:
 
 - setpoints: decode, :class:`~stewart_rt.core.safety.SetpointValidator`, newest-wins box;
 - e-stop engages (``cmd/estop``): always taken, whatever their stamp, and latched so that a
