@@ -11,6 +11,7 @@ from stewart_rt.analysis.simulation import load_scenario, precompute_references,
 from stewart_rt.config.gains_files import load_gains
 from stewart_rt.config.loader import load_config, load_preset, with_overrides
 from stewart_rt.core.controllers import CONTROLLERS, make_controller
+from stewart_rt.core.estimation import PoseEstimator
 from stewart_rt.core.reference import reference_from_pose
 from stewart_rt.core.step import make_control_step
 from stewart_rt.core.trajectories import make_trajectory
@@ -114,8 +115,9 @@ def test_an_illegal_state_change_is_refused():
 )
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
 def test_compiled_update_gives_what_the_reference_generator_and_update_give(preset, servo_command, controller):
-    """update_pose (one compiled call) against reference_from_pose + ControlStep.update, tick by tick,
-    through closed-loop ticks, ticks without a reading, a non-finite reading and an unreachable pose."""
+    """update_pose (one compiled call, with the pose estimate inside) against reference_from_pose +
+    ControlStep.update and PoseEstimator.update, tick by tick, through closed-loop ticks, ticks
+    without a reading, a non-finite reading and an unreachable pose."""
     platform = load_preset(preset)
     rate = RATE if platform.is_rotary else 1000.0
     gains = load_gains(None, platform, rate)
@@ -131,6 +133,7 @@ def test_compiled_update_gives_what_the_reference_generator_and_update_give(pres
     ref0 = reference_from_pose(platform, *traj.sample(0.0))
     python.reset(ref0.q, ref0)
     compiled.reset(ref0.q, ref0)
+    estimators = (PoseEstimator(platform, start_pose=ref0.pose), PoseEstimator(platform, start_pose=ref0.pose))
     dt = 1.0 / rate
     for k in range(200):
         p, v, a = traj.sample(k * dt)
@@ -148,7 +151,11 @@ def test_compiled_update_gives_what_the_reference_generator_and_update_give(pres
         a_pulses = None if a_pulses is None else a_pulses.copy()
         a_fault, a_closed, a_tel = a_out.fault, a_out.closed_loop, a_out.controller.telemetry
         a_tel = (a_tel.e.copy(), a_tel.s.copy(), a_tel.w.copy())
-        b_ref, b_out = compiled.update_pose(p, v, a, q_meas, dt, closed_loop=closed)
+        if q_meas is not None:
+            estimators[0].update(q_meas)
+        b_ref, b_out = compiled.update_pose(p, v, a, q_meas, dt, closed_loop=closed, estimator=estimators[1])
+        np.testing.assert_array_equal(estimators[1].pose, estimators[0].pose, err_msg=f"tick {k} estimate")
+        assert (estimators[1].valid, estimators[1].residual) == (estimators[0].valid, estimators[0].residual)
         assert b_ref.reachable == ref.reachable
         for name in ("q", "qd", "qdd", "pose", "pose_rate", "jacobian", "jacobian_dot"):
             np.testing.assert_array_equal(getattr(b_ref, name), getattr(ref, name), err_msg=f"tick {k} {name}")

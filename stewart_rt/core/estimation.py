@@ -45,21 +45,51 @@ def newton_pose_kernel(
     return residual
 
 
+#: Rows of :attr:`PoseEstimator.work`: J_x, J̇_x and J_x⁻¹ (six rows each), q(X), two 6-vectors of
+#: scratch, the estimate before this tick, zeros (the pose rates), and the residual (column 0).
+_J, _JD, _JINV, _Q, _S1, _S2, _PREV, _ZERO, RESIDUAL_ROW = 0, 6, 12, 18, 19, 20, 21, 22, 23
+WORK_ROWS = 24
+
+
+@njit(cache=True)
+def estimate_pose_kernel(
+    q_measured, pose, iterations, base, anchors, beta, r_m, rod, h0, rotary, work
+):  # pragma: no cover - compiled; covered through PoseEstimator tests and tests/test_step.py
+    """One tick of the estimate, in place: ``iterations`` Newton steps from the last pose. If q(X)
+    or J_x is undefined or the pose is no longer finite, the pose before the tick is restored and
+    the residual is −1. The residual is returned and kept in ``work[RESIDUAL_ROW, 0]``."""
+    prev = work[_PREV]
+    for i in range(6):
+        prev[i] = pose[i]
+    r = newton_pose_kernel(
+        q_measured, pose, iterations, base, anchors, beta, r_m, rod, h0, rotary, work[_ZERO], work[_Q],
+        work[_S1], work[_S2], work[_J:_JD], work[_JD:_JINV], work[_JINV:_Q],
+    )  # fmt: skip
+    for i in range(6):
+        if not math.isfinite(pose[i]):
+            r = -1.0
+    if r < 0:
+        for i in range(6):
+            pose[i] = prev[i]
+        r = -1.0
+    work[RESIDUAL_ROW, 0] = r
+    return r
+
+
 class PoseEstimator:
-    """Tracks X from measured q (servo angles or leg lengths) by Newton steps from the last estimate."""
+    """Tracks X from measured q (servo angles or leg lengths) by Newton steps from the last estimate.
+
+    :meth:`update` runs one tick; the daemon runs the same kernel inside its compiled update
+    (:meth:`stewart_rt.core.step.ControlStep.update_pose` with ``estimator``), then :meth:`record_tick`.
+    """
 
     def __init__(self, platform: Platform, iterations: int = 2, start_pose: np.ndarray | None = None):
         self.iterations = iterations
-        self._args = ReferenceGenerator(platform)._args  # the same per-platform constants
+        self.kernel_args = ReferenceGenerator(platform)._args  # the same per-platform constants
         self.pose = np.zeros(6) if start_pose is None else np.array(start_pose, dtype=float)
         self.residual = np.inf
         self.valid = False
-        self._zero = np.zeros(6)
-        self._q = np.empty(6)
-        self._scratch = (np.empty(6), np.empty(6))
-        self._J = np.empty((6, 6))
-        self._Jd = np.empty((6, 6))
-        self._Jinv = np.empty((6, 6))
+        self.work = np.zeros((WORK_ROWS, 6))  # estimate_pose_kernel's scratch and result
 
     def reset(self, pose: np.ndarray) -> None:
         self.pose[:] = pose
@@ -68,17 +98,15 @@ class PoseEstimator:
     def update(self, q_measured: np.ndarray) -> np.ndarray:
         """One tick: refine the estimate towards q_measured. ``valid`` says whether it converged."""
         q = np.ascontiguousarray(q_measured, dtype=np.float64)
-        previous = self.pose.copy()
-        scratch = (self._q, *self._scratch, self._J, self._Jd, self._Jinv)
-        r = newton_pose_kernel(q, self.pose, self.iterations, *self._args, self._zero, *scratch)
-        if r < 0 or not np.all(np.isfinite(self.pose)):
-            self.pose[:] = previous
-            self.valid = False
-            self.residual = np.inf
-            return self.pose
-        self.residual = r
-        self.valid = r < 1e-4
+        estimate_pose_kernel(q, self.pose, self.iterations, *self.kernel_args, self.work)
+        self.record_tick()
         return self.pose
+
+    def record_tick(self) -> None:
+        """Take the residual of the tick the kernel just ran: ``valid`` once within 1e-4."""
+        r = float(self.work[RESIDUAL_ROW, 0])
+        self.residual = np.inf if r < 0 else r
+        self.valid = 0 <= r < 1e-4
 
 
 #: How long a tracker takes to pull the actuator readings onto its poses (``controller.tracker_correction_s``).

@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit
 
 from stewart_rt.core.controllers import Controller, control_step_kernel, make_controller, servo_command_angles
+from stewart_rt.core.estimation import WORK_ROWS, PoseEstimator, estimate_pose_kernel
 from stewart_rt.core.gains import ControllerGains
 from stewart_rt.core.geometry import Platform
 from stewart_rt.core.kernels import CompiledPulses, pulses_kernel
@@ -52,18 +53,23 @@ UPDATE_PULSES = 1 << 10  # pulses were computed
 @njit(cache=True)
 def update_kernel(
     pose, pose_rate, pose_acc, base, anchors, beta, r_m, rod, h0, rotary,
-    q_meas, have_meas, closed_loop, want_pulses,
+    q_meas, have_meas, closed_loop, want_pulses, est_pose, est_iterations, est_work,
     mode, consts, consts_unit, gains, vel_hz, pd_force, limit, adapt, st,
     fb_mode, fb_consts, fb_consts_unit, fb_gains, fb_vel_hz, fb_pd_force, fb_limit, fb_adapt, fb_st,
     stiffness, about_ref, p_home, p_pw0, p_gain, p_min, p_max, p_res,
     dt, r_q, r_qd, r_qdd, r_pose, r_rate, r_jx, r_jxd, effort, angles, pulses, clamped,
 ):  # fmt: skip  # pragma: no cover - compiled; held to ControlStep.update by tests/test_step.py
-    """Reference → controller (or open-loop fallback) → servo command → eq. 2.51 pulses, in place.
+    """Pose estimate → reference → controller (or open-loop fallback) → servo command → eq. 2.51
+    pulses, in place.
 
-    ``closed_loop`` (with ``have_meas``) runs the feedback controller on ``q_meas``; otherwise the
-    fallback (mode 0) runs on ``q_meas``, or on the reference angles without a reading (written
-    into ``q_meas``), as :meth:`ControlStep.update` does. Returns the unreachable-leg mask | UPDATE_* bits.
+    With ``est_iterations`` > 0 and a reading, the pose estimate ``est_pose`` takes its Newton steps
+    on ``q_meas`` first (:func:`~stewart_rt.core.estimation.estimate_pose_kernel`). ``closed_loop``
+    (with ``have_meas``) runs the feedback controller on ``q_meas``; otherwise the fallback (mode 0)
+    runs on ``q_meas``, or on the reference angles without a reading (written into ``q_meas``), as
+    :meth:`ControlStep.update` does. Returns the unreachable-leg mask | UPDATE_* bits.
     """
+    if have_meas and est_iterations > 0:
+        estimate_pose_kernel(q_meas, est_pose, est_iterations, base, anchors, beta, r_m, rod, h0, rotary, est_work)
     mask = reference_kernel(pose, pose_rate, pose_acc, base, anchors, beta, r_m, rod, h0, rotary,
                             r_q, r_qd, r_qdd, r_jx, r_jxd)  # fmt: skip
     for i in range(6):
@@ -154,6 +160,7 @@ class ControlStep:
         else:  # unused: no pulses on force legs
             self._calibration = (np.zeros(6), np.zeros(6), np.ones(6), np.zeros(6), np.zeros(6), 0.0)
         self._fb_args = fallback.kernel_arguments()
+        self._no_estimate = (np.zeros(6), 0, np.zeros((WORK_ROWS, 6)))
 
     @property
     def closes_loop(self) -> bool:
@@ -214,8 +221,10 @@ class ControlStep:
         *,
         closed_loop: bool,
         want_pulses: bool = True,
+        estimator: PoseEstimator | None = None,
     ) -> tuple[Reference, StepOutput]:
-        """The reference at (X_d, Ẋ_d, Ẍ_d) and :meth:`update` on it, as one compiled call.
+        """The reference at (X_d, Ẋ_d, Ẍ_d) and :meth:`update` on it, as one compiled call; with an
+        ``estimator`` and a reading, that call also runs the estimator's tick (then ``record_tick``).
 
         The Reference and the output are views of preallocated arrays the next call overwrites.
         """
@@ -228,14 +237,18 @@ class ControlStep:
         x, xd, xdd = self._targets
         x[:], xd[:], xdd[:] = pose, pose_rate, pose_acc
         wants = want_pulses and self.pulses is not None
+        estimate = estimator is not None and q_meas is not None
+        est = (estimator.pose, estimator.iterations, estimator.work) if estimate else self._no_estimate  # type: ignore[union-attr]
         flags = update_kernel(
             x, xd, xdd, *self._geometry,
-            qm, q_meas is not None, closed, wants,
+            qm, q_meas is not None, closed, wants, *est,
             *self.controller.kernel_arguments(),
             *self._fb_args,
             self._stiffness, self._about_ref, *self._calibration,
             float(dt), *self._ref_arrays, self._effort, self._angles, self._pulses, self._clamped,
         )  # fmt: skip
+        if estimate:
+            estimator.record_tick()  # type: ignore[union-attr]
         ref = self._refs[1 if flags & 0x3F == 0 else 0]
         if flags & UPDATE_FAULT:
             out.fault = f"controller {self.controller.kind} failed (non-finite effort)"

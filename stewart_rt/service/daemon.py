@@ -152,6 +152,7 @@ class Daemon:
         self.estimator = PoseEstimator(p)
         self.fusion: TrackerFusion | None = None  # made once the driver says it measures positions
         self._measured_pose = np.full(6, np.nan)
+        self._no_pose = np.full(6, np.nan)  # the row's measured pose while the estimate has not converged
         self.tool = config.tool
         self._desired_pose = np.zeros(6)  # last tick's shaped pose: where a pivot starts from
 
@@ -351,12 +352,6 @@ class Daemon:
                 return q
         return None
 
-    def _estimate_pose(self, q_meas: np.ndarray, tracked: TrackerSample | None) -> np.ndarray:
-        if tracked is not None:
-            return tracked.pose
-        pose = self.estimator.update(q_meas)
-        return pose if self.estimator.valid else np.full(6, np.nan)
-
     def _update_mode(self, q_meas: np.ndarray | None) -> None:
         # Never while the servos are relaxed by an e-stop: there is nothing to close the loop on.
         relaxed = self.supervisor.state == "estop" and self.supervisor.relaxed
@@ -439,15 +434,22 @@ class Daemon:
         q_meas = self._measured_q(fb, tracked)
         if q_meas is not None:
             self._last_q = q_meas
-            self._measured_pose = self._estimate_pose(q_meas, tracked)
         self._update_mode(q_meas)
         relax = self.supervisor.state == "estop" and self.supervisor.relaxed
         dt = max(info.period_s, 0.25 / self.rate_hz)
         want_pulses = self._pulses and not relax and self.state is not DaemonState.FAULT
         # reference → controller → servo command → pulses: one compiled call (core/step.py)
+        # The pose estimate runs inside the same compiled call, unless a live tracker gives the pose.
+        estimator = self.estimator if tracked is None else None
         ref, out = self.control.update_pose(
-            pose, pose_rate, pose_acc, q_meas, dt, closed_loop=self._closed_loop, want_pulses=want_pulses
-        )
+            pose, pose_rate, pose_acc, q_meas, dt, closed_loop=self._closed_loop, want_pulses=want_pulses,
+            estimator=estimator,
+        )  # fmt: skip
+        if q_meas is not None:
+            if tracked is not None:
+                self._measured_pose = tracked.pose
+            else:
+                self._measured_pose = self.estimator.pose if self.estimator.valid else self._no_pose
         if out.fault is not None:
             self._fault(f"{out.fault}: falling back to open-loop")
             self._closed_loop_allowed = False
