@@ -5,6 +5,7 @@ change what they see; one test runs on the wall clock to check the real waiting 
 """
 
 import itertools
+import sys
 import threading
 
 from stewart_rt.rt.clock import SimulatedClock, WallClock
@@ -102,3 +103,29 @@ def test_realtime_request_says_what_it_got():
     th.start()
     th.join()
     assert out[0].startswith(("SCHED_FIFO", "SCHED_OTHER"))
+
+
+def test_the_gil_switch_interval_is_short_while_the_loop_sleeps_and_long_through_its_tick():
+    """Helpers that ask for the GIL during a tick wait for the loop's next sleep (docs/architecture.md):
+    the wait starts with the short interval, the wake-up (before the spin) sets the long one, and
+    the previous interval is back after the run."""
+    seen_at_wait, seen_at_wake = [], []
+
+    class RecordingClock(WallClock):
+        def wait_until(self, deadline_ns, on_wake=None):
+            seen_at_wait.append(sys.getswitchinterval())
+
+            def woke():
+                on_wake()
+                seen_at_wake.append(sys.getswitchinterval())
+
+            super().wait_until(deadline_ns, woke)
+
+    before = sys.getswitchinterval()
+    loop = FixedRateLoop(500.0, realtime=False, clock=RecordingClock())
+    in_tick = []
+    loop.run(lambda info: in_tick.append(sys.getswitchinterval()), threading.Event(), max_ticks=20)
+    # CPython keeps the interval in whole µs
+    assert {round(x, 6) for x in seen_at_wait} == {FixedRateLoop.WAKE_SWITCH_S}
+    assert {round(x, 6) for x in seen_at_wake + in_tick} == {FixedRateLoop.TICK_SWITCH_S}
+    assert len(in_tick) == 20 and round(sys.getswitchinterval(), 6) == round(before, 6)

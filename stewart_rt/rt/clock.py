@@ -13,6 +13,7 @@ Both give monotonic ns (deadlines) and wall ns since the epoch (stamps at the ed
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 
@@ -23,8 +24,9 @@ class LoopClock(Protocol):
 
     def wall_ns(self) -> int: ...
 
-    def wait_until(self, deadline_ns: int) -> None:
-        """Return at (or just after) monotonic ``deadline_ns``; at once if it has passed."""
+    def wait_until(self, deadline_ns: int, on_wake: Callable[[], object] | None = None) -> None:
+        """Return at (or just after) monotonic ``deadline_ns``; at once if it has passed.
+        ``on_wake`` runs once the waiting that lets go of the GIL is over (before any spin)."""
         ...
 
 
@@ -37,10 +39,12 @@ class WallClock:
     monotonic_ns = staticmethod(time.monotonic_ns)
     wall_ns = staticmethod(time.time_ns)
 
-    def wait_until(self, deadline_ns: int) -> None:
+    def wait_until(self, deadline_ns: int, on_wake: Callable[[], object] | None = None) -> None:
         remaining = deadline_ns - time.monotonic_ns() - self.spin_margin_ns
         if remaining > 0:
             time.sleep(remaining * 1e-9)
+        if on_wake is not None:
+            on_wake()
         while time.monotonic_ns() < deadline_ns:
             pass
 
@@ -59,9 +63,11 @@ class SimulatedClock:
     def wall_ns(self) -> int:
         return self._wall0_ns + self._now_ns
 
-    def wait_until(self, deadline_ns: int) -> None:
+    def wait_until(self, deadline_ns: int, on_wake: Callable[[], object] | None = None) -> None:
         if deadline_ns > self._now_ns:
             self._now_ns = deadline_ns
+        if on_wake is not None:
+            on_wake()
 
     def advance(self, seconds: float) -> None:
         """Let ``seconds`` of simulated time pass (a tick's compute, a slow board, a stall)."""

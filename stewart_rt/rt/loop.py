@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import functools
 import os
 import sys
 import threading
@@ -149,6 +150,10 @@ class FixedRateLoop:
     ``on_overrun_fault`` is called once when ``overrun_fault_count`` consecutive ticks overran.
     """
 
+    #: GIL switch intervals (see ``run``): while the loop sleeps, and from its wake-up to the end of its tick.
+    WAKE_SWITCH_S = 1e-4
+    TICK_SWITCH_S = 2e-3
+
     def __init__(
         self,
         rate_hz: float,
@@ -181,9 +186,14 @@ class FixedRateLoop:
         if self.realtime and res.realtime.startswith("SCHED_FIFO"):
             n = promote_other_threads(1)
             res.realtime += f", {n} helper threads at FIFO 1"
-        # Threads that log and publish hold the GIL for at most this long before the loop gets it back.
+        # The GIL's switch interval is how long a thread that wants the GIL waits before forcing its
+        # holder to let go, and CPython reads it when the wait starts. Short while the loop sleeps,
+        # so a helper holding the GIL when the loop wakes gives it back within WAKE_SWITCH_S; long
+        # from the wake-up to the end of the tick, so helpers that ask meanwhile wait for the loop's
+        # next sleep instead of cutting into its spin and compute.
         old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(1e-4)
+        setswitch, wake_switch = sys.setswitchinterval, self.WAKE_SWITCH_S
+        on_wake = functools.partial(setswitch, self.TICK_SWITCH_S)
         clock = self.clock.monotonic_ns
         wait_until = self.clock.wait_until
         period = self.period_ns
@@ -194,7 +204,8 @@ class FixedRateLoop:
         try:
             while not stop.is_set() and (max_ticks is None or res.ticks < max_ticks):
                 deadline = start + k * period
-                wait_until(deadline)
+                setswitch(wake_switch)
+                wait_until(deadline, on_wake)
                 t0 = clock()
                 lateness_us = (t0 - deadline) / 1e3
                 info = TickInfo(res.ticks, deadline, t0, (t0 - prev_start) * 1e-9, lateness_us, res.missed_deadlines)
