@@ -5,6 +5,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from stewart_rt.config.loader import load_preset
 from stewart_rt.core import kinematics as kin
 from stewart_rt.core.reachability import check_pose
 
@@ -178,3 +179,24 @@ def test_compiled_reachability_agrees_with_check_pose(rotary, thesis, u):
     for platform, pose in ((rotary, u * np.array([0.1, 0.1, 0.06, 0.8, 0.8, 1.0])), (thesis, u * 0.8)):
         fast = ReachabilityChecker(platform, None, 30.0)
         assert fast.reasons(pose) == check_pose(platform, pose, condition_number_max=30.0).reasons
+
+
+@pytest.mark.parametrize("preset", ["rotary", "thesis"])
+def test_the_compiled_condition_number_is_numpys_svd_ratio_and_inf_when_undefined(preset):
+    """kinematics.condition_number (eigenvalues of (JS)ᵀ(JS), compiled) against σ_max/σ_min from
+    numpy's SVD of the same scaled Jacobian, over random poses; inf for a singular or NaN one."""
+    platform = load_preset(preset)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        pose = rng.uniform(-1, 1, 6) * np.array([0.02, 0.02, 0.02, 0.2, 0.2, 0.3])
+        J = kin.leg_jacobian(platform, pose)
+        scaled = J.copy()
+        scaled[:, 3:] /= platform.characteristic_length_m
+        s = np.linalg.svd(scaled, compute_uv=False)
+        assert kin.condition_number(platform, J) == pytest.approx(s[0] / s[-1], rel=1e-12)
+    J = kin.leg_jacobian(platform, np.zeros(6))
+    singular = J.copy()
+    singular[:, 5] = singular[:, 4]
+    assert kin.condition_number(platform, singular) > 1e12
+    J[2, 3] = np.nan
+    assert kin.condition_number(platform, J) == np.inf

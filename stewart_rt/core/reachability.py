@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from stewart_rt.core import kinematics as kin
 from stewart_rt.core.geometry import Platform
@@ -125,35 +126,54 @@ class ReachabilityChecker:
         self.condition_number_max = condition_number_max
         self._lo = np.array([c.angle_min_rad for c in platform.calibration], dtype=float)
         self._hi = np.array([c.angle_max_rad for c in platform.calibration], dtype=float)
-        self._scale = np.ones(6)
-        self._scale[3:] = 1.0 / platform.characteristic_length_m
+        self._scale = kin.condition_scale(platform)
+        self._scaled = np.empty((6, 6))
 
     def reasons(self, pose: np.ndarray) -> list[str]:
         """Why the (finite) pose is not reachable; an empty list means it is."""
         reasons: list[str] = []
         if self._tick is not None:
             r = self._tick(pose)
-            bad = ~r.reachable
-            if bad.any():
-                reasons.append(f"no real servo angle (eq. 2.43) on legs {[int(i) + 1 for i in np.flatnonzero(bad)]}")
-            with np.errstate(invalid="ignore"):
-                out = r.reachable & ((r.servo_angles_rad < self._lo) | (r.servo_angles_rad > self._hi))
-            if out.any():
-                reasons.append(f"servo angle outside its limits on legs {[int(i) + 1 for i in np.flatnonzero(out)]}")
-            J = r.leg_jacobian
+            bad, out, cond = _rotary_verdict_kernel(
+                r.reachable, r.servo_angles_rad, self._lo, self._hi, r.leg_jacobian, self._scale, self._scaled
+            )
+            if bad:
+                reasons.append(f"no real servo angle (eq. 2.43) on legs {_legs(bad)}")
+            if out:
+                reasons.append(f"servo angle outside its limits on legs {_legs(out)}")
         else:
             assert self._tick_prismatic is not None  # invariant: built when there is no pulse mapper
             lengths, J = self._tick_prismatic(pose)
-            out = (lengths < self.platform.leg_length_min_m) | (lengths > self.platform.leg_length_max_m)
-            if out.any():
-                reasons.append(
-                    f"leg length outside its stroke (eq. 2.61) on legs {[int(i) + 1 for i in np.flatnonzero(out)]}"
-                )
-        s = np.linalg.svd(J * self._scale, compute_uv=False)
-        cond = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+            out_of_stroke = (lengths < self.platform.leg_length_min_m) | (lengths > self.platform.leg_length_max_m)
+            if out_of_stroke.any():
+                legs = [int(i) + 1 for i in np.flatnonzero(out_of_stroke)]
+                reasons.append(f"leg length outside its stroke (eq. 2.61) on legs {legs}")
+            cond = kin.scaled_condition_kernel(J, self._scale, self._scaled)
         if not cond <= self.condition_number_max:
             reasons.append(f"near-singular pose: condition number {cond:.1f} exceeds {self.condition_number_max:g}")
         return reasons
+
+
+def _legs(bits: int) -> list[int]:
+    return [i + 1 for i in range(6) if bits >> i & 1]
+
+
+# The verdict as compiled calls: numpy's SVD wrapper, boolean masks and errstate cost ≈15 µs of a
+# setpoint's ≈25 µs on the intake thread, which shares the loop's GIL.
+
+
+@njit(cache=True)
+def _rotary_verdict_kernel(reachable, angles, lo, hi, J, scale, scaled):  # pragma: no cover - compiled
+    """Bits of the legs without a real eq. 2.43 solution, bits of the (solved) legs outside their
+    angle limits, and the scaled condition number."""
+    bad = 0
+    out = 0
+    for i in range(6):
+        if not reachable[i]:
+            bad |= 1 << i
+        elif angles[i] < lo[i] or angles[i] > hi[i]:
+            out |= 1 << i
+    return bad, out, kin.scaled_condition_kernel(J, scale, scaled)
 
 
 class _PrismaticTick:

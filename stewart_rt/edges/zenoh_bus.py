@@ -199,10 +199,13 @@ class ZenohBus:
     COMMAND_QUEUE_LENGTH = 64
     #: The publisher thread calls ``ports.on_input_idle`` this often (rejection summaries).
     IDLE_PERIOD_S = 0.25
-    #: The intake threads' share of the CPU (and so of the GIL the loop needs) over each window, together.
-    #: A flood that would take more waits in the bounded rings, which drop the oldest; a real
-    #: stream (1 kHz of setpoints at ~40 µs each is 4 %) never reaches it.
-    INTAKE_CPU_SHARE = 0.1
+    #: Each intake group's share of the CPU (and so of the GIL the loop needs) over each window. A
+    #: flood that would take more waits in Zenoh's channels. The streams' 3 % holds about 2 000
+    #: setpoints a second (13–25 µs each), twice a 1 kHz stream; the e-stop commands' 5 % about
+    #: 6 000 e-stop messages a second, which no operator sends. At 10 % each, the hostile flood of
+    #: bench/bench_fuzz.py missed 26–29 deadlines per 10^4 ticks; at 3 %, 2 (docs/zenoh.md).
+    STREAM_CPU_SHARE = 0.03
+    COMMAND_CPU_SHARE = 0.05
     INTAKE_WINDOW_S = 0.01
 
     def __init__(self, ports: Ports, bus_config: BusConfig, *, poll_s: float = 0.002):
@@ -231,8 +234,8 @@ class ZenohBus:
         self._intake_lock = threading.Lock()
         # E-stop commands and the streams (setpoints, poses) each have their own: a setpoint flood
         # cannot delay an engage.
-        self._command_budget = CpuBudget(self.INTAKE_CPU_SHARE, self.INTAKE_WINDOW_S)
-        self._stream_budget = CpuBudget(self.INTAKE_CPU_SHARE, self.INTAKE_WINDOW_S)
+        self._command_budget = CpuBudget(self.COMMAND_CPU_SHARE, self.INTAKE_WINDOW_S)
+        self._stream_budget = CpuBudget(self.STREAM_CPU_SHARE, self.INTAKE_WINDOW_S)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> ZenohBus:
@@ -354,7 +357,7 @@ class ZenohBus:
         """Take one key's payloads from Zenoh's channel into the ports, in arrival order.
 
         ``recv`` waits in Zenoh without the GIL. The intake threads of a group (e-stop commands;
-        setpoints and poses) share one CPU budget, ``INTAKE_CPU_SHARE`` of each
+        setpoints and poses) share one CPU budget, ``COMMAND_CPU_SHARE`` or ``STREAM_CPU_SHARE`` of each
         ``INTAKE_WINDOW_S``: once it is spent, a thread sleeps (letting go of the GIL) to the end
         of the window; meanwhile a ring keeps only the newest and a FIFO holds Zenoh's receive
         task. Decoding a hostile flood at line rate would otherwise hold the GIL most of the time,

@@ -15,6 +15,7 @@ Time comes from an injectable clock (:mod:`stewart_rt.rt.clock`), so tests run o
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -695,6 +696,10 @@ class Daemon:
             self.control.update_pose(z, z, z, ref.q, 1.0 / self.rate_hz, closed_loop=closed)
         self.estimator.update(ref.q)
         self.estimator.reset(z)
+        # The setpoint checks run on the bus's intake thread: loading their kernels there at the
+        # first setpoint held the GIL for about 10 ms.
+        with contextlib.suppress(Rejection):
+            self.validator.check_pose(self.supervisor.home)
 
     def summary(self) -> RunSummary:
         res = self._loop.result
