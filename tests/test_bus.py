@@ -344,13 +344,18 @@ def test_status_telemetry_and_events_follow_the_published_schemas(make_bus, sess
     assert len(subs) == 2
 
 
+def spend_cpu(ns: int = 2_000_000) -> None:
+    """Use ``ns`` of this thread's CPU time: several windows' worth of an intake group's share."""
+    until = time.thread_time_ns() + ns
+    while time.thread_time_ns() < until:
+        pass
+
+
 class CostlySetpointPorts(LoopbackPorts):
-    """Each setpoint costs 2 ms of CPU on the intake thread, twice what its share allows per window."""
+    """Each setpoint costs 2 ms of CPU on the intake thread, more than its share allows per window."""
 
     def on_setpoint_payload(self, payload: bytes) -> None:
-        until = time.thread_time_ns() + 2_000_000
-        while time.thread_time_ns() < until:
-            pass
+        spend_cpu()
         super().on_setpoint_payload(payload)
 
 
@@ -367,12 +372,10 @@ def test_a_flood_makes_the_intake_rest_and_the_newest_setpoint_still_arrives(mak
 
 
 class CostlyEStopPorts(LoopbackPorts):
-    """Each e-stop payload costs 2 ms of CPU on its intake thread, twice its share per window."""
+    """Each e-stop payload costs 2 ms of CPU on its intake thread, more than its share per window."""
 
     def on_estop_payload(self, payload: bytes) -> None:
-        until = time.thread_time_ns() + 2_000_000
-        while time.thread_time_ns() < until:
-            pass
+        spend_cpu()
         super().on_estop_payload(payload)
 
 

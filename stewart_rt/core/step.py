@@ -237,8 +237,10 @@ class ControlStep:
         x, xd, xdd = self._targets
         x[:], xd[:], xdd[:] = pose, pose_rate, pose_acc
         wants = want_pulses and self.pulses is not None
-        estimate = estimator is not None and q_meas is not None
-        est = (estimator.pose, estimator.iterations, estimator.work) if estimate else self._no_estimate  # type: ignore[union-attr]
+        if estimator is not None and q_meas is not None:
+            est = (estimator.pose, estimator.iterations, estimator.work)
+        else:
+            estimator, est = None, self._no_estimate  # no reading: the estimate keeps its last pose
         flags = update_kernel(
             x, xd, xdd, *self._geometry,
             qm, q_meas is not None, closed, wants, *est,
@@ -247,8 +249,8 @@ class ControlStep:
             self._stiffness, self._about_ref, *self._calibration,
             float(dt), *self._ref_arrays, self._effort, self._angles, self._pulses, self._clamped,
         )  # fmt: skip
-        if estimate:
-            estimator.record_tick()  # type: ignore[union-attr]
+        if estimator is not None:
+            estimator.record_tick()
         ref = self._refs[1 if flags & 0x3F == 0 else 0]
         if flags & UPDATE_FAULT:
             out.fault = f"controller {self.controller.kind} failed (non-finite effort)"
