@@ -211,5 +211,4 @@ def warm_up() -> None:
     move.peaks()
     feasible_quintic(z, z, z, np.ones(6), np.ones(6), np.ones(6), 0.95, 0.99, 1.25, 16, 65, np.empty((6, 6)))
     move_duration(np.ones(6), np.ones(6), np.ones(6))
-    move.peaks()
     limited_step(z, z, z, 1e-3, 1e-3, np.ones(6), np.ones(6), True, np.empty(6))

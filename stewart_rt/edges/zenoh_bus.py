@@ -203,7 +203,7 @@ class ZenohBus:
     #: flood that would take more waits in Zenoh's channels. The streams' 3 % holds about 2 000
     #: setpoints a second (13–25 µs each), twice a 1 kHz stream; the e-stop commands' 5 % about
     #: 6 000 e-stop messages a second, which no operator sends. At 10 % each, the hostile flood of
-    #: bench/bench_fuzz.py missed 26–29 deadlines per 10^4 ticks; at 3 %, 2 (docs/zenoh.md).
+    #: bench/bench_fuzz.py missed 26–29 deadlines per 10^4 ticks; at these, 8.6–22.6 (docs/zenoh.md).
     STREAM_CPU_SHARE = 0.03
     COMMAND_CPU_SHARE = 0.05
     INTAKE_WINDOW_S = 0.01
@@ -230,10 +230,9 @@ class ZenohBus:
         self._next_due_ns = 0
         self._intakes: list[threading.Thread] = []
         self._intake_subs: list[Any] = []
-        # The intake threads call the ports one at a time, and spend one CPU budget.
+        # The intake threads call the ports one at a time. E-stop commands and the streams
+        # (setpoints, poses) each spend their own CPU budget: a setpoint flood cannot delay an engage.
         self._intake_lock = threading.Lock()
-        # E-stop commands and the streams (setpoints, poses) each have their own: a setpoint flood
-        # cannot delay an engage.
         self._command_budget = CpuBudget(self.COMMAND_CPU_SHARE, self.INTAKE_WINDOW_S)
         self._stream_budget = CpuBudget(self.STREAM_CPU_SHARE, self.INTAKE_WINDOW_S)
 
