@@ -8,13 +8,17 @@ from collections.abc import Callable
 import numpy as np
 
 
-def time_calls(fn: Callable[[], object], n: int, warmup: int = 200) -> np.ndarray:
-    """Per-call wall times in µs over n calls (after a warm-up)."""
+def time_calls(fn: Callable[[], object], n: int, warmup: int = 200, gap_s: float = 0.0) -> np.ndarray:
+    """Per-call wall times in µs over n calls (after a warm-up). With ``gap_s`` each call follows a
+    sleep of that long (untimed), as an input's call does: on this VM, a call after a few ms asleep
+    costs several times the same call back to back (cold caches, docs/performance.md)."""
     for _ in range(warmup):
         fn()
     out = np.empty(n)
     clock = time.perf_counter_ns
     for i in range(n):
+        if gap_s:
+            time.sleep(gap_s)
         t0 = clock()
         fn()
         out[i] = clock() - t0

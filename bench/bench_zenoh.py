@@ -125,23 +125,40 @@ def bench_put_to_ports(count: int) -> dict[str, np.ndarray]:
             sp = decode(Setpoint, payload)
             self.accepted.append((sp.seq, sp.stamp_ns, time.time_ns()))
 
-    results = {}
-    for label, kind in (("bus → ports that only decode", StampingPorts), ("bus → ports accepted it", LoopbackPorts)):
+    results, thinned = {}, ""
+    for label, kind, rate in (
+        ("bus → ports that only decode", StampingPorts, 200.0),
+        ("bus → ports accepted it", LoopbackPorts, 200.0),
+        ("  the same, a 1 kHz stream", LoopbackPorts, 1000.0),
+    ):
         ports = kind("bench")
+        ports.on_setpoint_payload(setpoint([0.001, 0, 0, 0, 0, 0], seq=1))  # as the daemon's warm-up
+        ports.accepted.clear()
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         with ZenohBus(ports, BusConfig(name="bench", listen=endpoint)) as bus:
-            run_publisher(endpoint, bus.keys.setpoint, 200.0, count)
+            run_publisher(endpoint, bus.keys.setpoint, rate, count)
         results[label] = np.array([(handed - stamp) / 1e3 for _, stamp, handed in ports.accepted])
-    print(f"\n1. setpoint put (another process, 200 Hz, {count} puts) → delivered")
+        c = bus.counters
+        if rate > 200.0:
+            thinned = (
+                f"   the 1 kHz stream: {c.setpoints_received} received, {c.inputs_superseded} skipped for a newer one,"
+                f" {len(ports.accepted)} checked and accepted, the intake rested {c.intake_rests} times"
+            )
+    print(f"\n1. setpoint put (another process, 200 Hz unless said, {count} puts) → delivered")
     print(f"   received {len(raw_us)}/{count} raw; " + ", ".join(f"{len(v)}/{count}" for v in results.values()))
     base = summary(raw_us)
     print("   " + row("raw Zenoh one-way (baseline)", base))
     for label, values in results.items():
         s = summary(values)
         print("   " + row(label, s) + f"  ({s['median_us'] - base['median_us']:+.0f} µs)")
+    print(thinned)
     seqs = iter(range(10**6, 10**7))
-    cost = time_calls(lambda: ports.on_setpoint_payload(setpoint([0.002, 0, 0, 0, 0, 0], seq=next(seqs))), 300, 20)
-    print("   " + row("of which ports decode+validate (in process)", summary(cost)))
+
+    def check() -> None:
+        ports.on_setpoint_payload(setpoint([0.002, 0, 0, 0, 0, 0], seq=next(seqs)))
+
+    print("   " + row("of which ports decode+validate (in process)", summary(time_calls(check, 300, 20))))
+    print("   " + row("  the same, each after a 5 ms sleep", summary(time_calls(check, 300, 20, gap_s=0.005))))
     return {"raw": raw_us, **results}
 
 
@@ -191,7 +208,12 @@ def bench_put_to_pulse(count: int, rate_hz: float, deliveries: dict[str, np.ndar
     daemon.start_threads(bus=True)
     runner = threading.Thread(target=daemon.run, daemon=True)
     runner.start()
-    time.sleep(1.0)
+    from stewart_rt.service.state import DaemonState
+
+    deadline = time.monotonic() + 120.0  # warm-up compiles after a kernel edit (the cache guard)
+    active = {DaemonState.RUNNING, DaemonState.HOLDING, DaemonState.HOMING}
+    while daemon.state not in active and time.monotonic() < deadline:
+        time.sleep(0.05)
     try:
         sent = run_publisher(endpoint, "stewart/bench/cmd/setpoint", 50.0, count, amp=0.003)
         time.sleep(0.2)

@@ -359,16 +359,24 @@ class CostlySetpointPorts(LoopbackPorts):
         super().on_setpoint_payload(payload)
 
 
-def test_a_flood_makes_the_intake_rest_and_the_newest_setpoint_still_arrives(make_bus, sessions):
-    """Issue 16: the intake keeps to its CPU share; Zenoh's ring keeps the newest meanwhile."""
+def test_a_stream_faster_than_the_intake_is_thinned_to_the_newest_within_its_cpu_share(make_bus, sessions):
+    """Issue 16: the intake keeps to its CPU share; Zenoh's ring keeps the newest meanwhile.
+    The intake skips to the newest payload waiting, so a stream it cannot keep up with does not
+    queue: checked setpoints are few, in order, and the last one sent is the target."""
     ports, bus, endpoint = make_bus(ports_type=CostlySetpointPorts)
     pub = publisher(sessions(endpoint), bus.keys.setpoint)
     for seq in range(1, 301):
         pub.put(setpoint([0, 0, 0, 0, 0.01, 0], seq=seq))
     assert wait_until(lambda: ports.target_seq == 300, timeout_s=30)
-    assert bus.counters.intake_rests > 0
-    assert bus.counters.setpoints_received < 300  # older ones went while the intake rested
-    assert bus.counters.intake_cpu_ns >= 2_000_000 * bus.counters.setpoints_received
+    c = bus.counters
+    assert c.intake_rests > 0
+    assert c.setpoints_received < 300  # the ring dropped older ones while the intake rested
+    assert c.inputs_superseded > 0  # and the intake skipped older ones it found waiting
+    checked = c.setpoints_received - c.inputs_superseded
+    assert ports.counters.setpoints_accepted == checked  # each payload read was checked once
+    accepted_seqs = [seq for seq, _, _ in ports.accepted]
+    assert accepted_seqs == sorted(accepted_seqs) and len(accepted_seqs) == checked < 300
+    assert c.intake_cpu_ns >= 2_000_000 * checked
 
 
 class CostlyEStopPorts(LoopbackPorts):

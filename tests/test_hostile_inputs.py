@@ -252,6 +252,7 @@ def test_an_oversized_setpoint_on_the_bus_is_refused_on_its_size(make_bus, sessi
     assert wait_until(lambda: ports.target_seq == 1)
     pub.put(b"[" * (10 << 20))  # over Zenoh's 64 KiB transport limit: dropped inside Zenoh
     pub.put(b"[" * 8192)  # under it, over the bus's own 4 KiB limit: refused on its length
+    assert wait_until(lambda: bus.counters.inputs_oversized == 1)  # before a newer one supersedes it
     pub.put(setpoint([0.004, 0, 0, 0, 0, 0], seq=2))
     assert wait_until(lambda: ports.target_seq == 2)
     assert bus.counters.inputs_oversized == 1
@@ -392,19 +393,23 @@ def test_a_flood_of_bad_setpoints_over_the_bus_leaves_faults_and_estops_in_the_l
 
         bus = next(t for t in d.daemon._threads if isinstance(t, ZenohBus))
 
-        def settled() -> bool:  # every setpoint the intake took was rejected, and it took them all
-            taken = bus.counters.setpoints_received
-            return taken > 0 and d.daemon.counters.setpoints_rejected == taken
+        def checked() -> int:  # taken from the ring and not skipped for a newer one
+            return bus.counters.setpoints_received - bus.counters.inputs_superseded
+
+        def settled() -> bool:  # every setpoint the intake checked was rejected
+            return checked() > 0 and d.daemon.counters.setpoints_rejected == checked()
 
         assert wait_until(settled, 20)
         time.sleep(0.3)
         assert settled()
-        taken = bus.counters.setpoints_received
+        taken = checked()
         assert wait_until(lambda: any(s.counters.setpoints_rejected == taken for s in statuses.messages()), 20)
     rejections = [e for e in watcher.messages() if e.kind == "rejection"]
     assert len(rejections) < 20  # one event, then summaries: not one per message
-    # Zenoh's ring of 64 kept the newest while the intake worked; older ones went unread, uncounted.
-    assert 64 <= taken <= 5000 and d.daemon.counters.setpoints_accepted == 0
+    # Zenoh's ring of 64 kept the newest while the intake worked; older ones went unread, uncounted,
+    # and of those it read, the intake checked only the newest waiting each time.
+    assert 64 <= bus.counters.setpoints_received <= 5000 and bus.counters.inputs_superseded > 0
+    assert d.daemon.counters.setpoints_accepted == 0
 
 
 def test_a_tracker_arms_closed_loop_only_when_live():

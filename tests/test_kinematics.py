@@ -178,7 +178,11 @@ def test_compiled_reachability_agrees_with_check_pose(rotary, thesis, u):
 
     for platform, pose in ((rotary, u * np.array([0.1, 0.1, 0.06, 0.8, 0.8, 1.0])), (thesis, u * 0.8)):
         fast = ReachabilityChecker(platform, None, 30.0)
-        assert fast.reasons(pose) == check_pose(platform, pose, condition_number_max=30.0).reasons
+        reasons = check_pose(platform, pose, condition_number_max=30.0).reasons
+        assert fast.reasons(pose) == reasons
+        unbounded = np.full(6, np.inf)
+        assert fast.accepts(pose, -unbounded, unbounded) == (not reasons)  # the one-call accept path
+        assert not fast.accepts(pose, -unbounded, np.minimum(pose, unbounded) - 1e-9)  # an envelope bound
 
 
 @pytest.mark.parametrize("preset", ["rotary", "thesis"])

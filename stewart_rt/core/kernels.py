@@ -139,7 +139,8 @@ class TickKinematics:
 
     def __init__(self, platform: Platform, mapper: PulseMapper):
         self.platform = platform
-        self._args = (
+        #: geometry and calibration, as :func:`tick_kinematics_kernel` takes them after the pose
+        self.kernel_args = (
             np.ascontiguousarray(platform.base_anchors, dtype=np.float64),
             np.ascontiguousarray(platform.platform_anchors, dtype=np.float64),
             np.ascontiguousarray(platform.servo_beta_rad, dtype=np.float64),
@@ -163,7 +164,7 @@ class TickKinematics:
         r = self.result
         r.unreachable_count = tick_kinematics_kernel(
             self._pose,
-            *self._args,
+            *self.kernel_args,
             r.leg_lengths_m,
             r.servo_angles_rad,
             r.reachable,

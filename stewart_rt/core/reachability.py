@@ -15,7 +15,7 @@ from numba import njit
 
 from stewart_rt.core import kinematics as kin
 from stewart_rt.core.geometry import Platform
-from stewart_rt.core.kernels import TickKinematics
+from stewart_rt.core.kernels import TickKinematics, tick_kinematics_kernel
 from stewart_rt.core.pwm import PulseMapper
 
 DEFAULT_CONDITION_NUMBER_MAX = 50.0
@@ -121,13 +121,31 @@ class ReachabilityChecker:
         if mapper is None:
             home = kin.home_servo_angles(platform) if platform.is_rotary else np.zeros(6)
             mapper = PulseMapper(platform, home) if platform.is_rotary else None
-        self._tick = TickKinematics(platform, mapper) if mapper is not None else None
-        self._tick_prismatic = None if mapper is not None else _PrismaticTick(platform)
+        if mapper is not None:
+            self._tick: TickKinematics | None = TickKinematics(platform, mapper)
+            self._tick_prismatic: _PrismaticTick | None = None
+            kinematics = self._tick
+        else:
+            self._tick, self._tick_prismatic = None, _PrismaticTick(platform)
+            kinematics = self._tick_prismatic.kinematics
         self.condition_number_max = condition_number_max
         self._lo = np.array([c.angle_min_rad for c in platform.calibration], dtype=float)
         self._hi = np.array([c.angle_max_rad for c in platform.calibration], dtype=float)
         self._scale = kin.condition_scale(platform)
         self._scaled = np.empty((6, 6))
+        r = kinematics.result
+        outputs = (r.leg_lengths_m, r.servo_angles_rad, r.reachable, r.leg_jacobian, r.pulse_widths_us, r.clamped)
+        stroke = (float(platform.leg_length_min_m), float(platform.leg_length_max_m))
+        verdict = (platform.is_rotary, self._lo, self._hi, *stroke, self._scale, self._scaled)
+        self._accepts_args = (*kinematics.kernel_args, *outputs, *verdict, float(condition_number_max))
+
+    def accepts(self, pose: np.ndarray, envelope_min: np.ndarray, envelope_max: np.ndarray) -> bool:
+        """Whether the pose is finite, inside the envelope and reachable (:meth:`reasons` empty), as
+        one compiled call: the setpoint intake's accept path. After a sleep, on cold caches, each
+        numpy or compiled call costs tens of µs here, so five of them cost ≈200 µs (docs/performance.md)."""
+        if pose.dtype != np.float64 or not pose.flags.c_contiguous:  # one compiled signature
+            pose = np.ascontiguousarray(pose, dtype=np.float64)
+        return bool(_accepts_kernel(pose, envelope_min, envelope_max, *self._accepts_args))
 
     def reasons(self, pose: np.ndarray) -> list[str]:
         """Why the (finite) pose is not reachable; an empty list means it is."""
@@ -176,11 +194,38 @@ def _rotary_verdict_kernel(reachable, angles, lo, hi, J, scale, scaled):  # prag
     return bad, out, kin.scaled_condition_kernel(J, scale, scaled)
 
 
+# fmt: off
+@njit(cache=True)
+def _accepts_kernel(
+    pose, env_lo, env_hi,
+    base, anchors, beta, r_m, rod, h0, home, pw0, gain, pmin, pmax, resolution,
+    lengths, angles, reachable, J, pulses, clamped,
+    rotary, lo, hi, len_min, len_max, scale, scaled, cond_max,
+):  # pragma: no cover - compiled
+    """:meth:`ReachabilityChecker.accepts`: finite and in the envelope, then the tick kernel's
+    kinematics and :meth:`ReachabilityChecker.reasons`' verdict, with no allocation."""
+    for i in range(6):
+        if not (env_lo[i] <= pose[i] <= env_hi[i]):  # False for NaN too
+            return False
+    tick_kinematics_kernel(
+        pose, base, anchors, beta, r_m, rod, h0, home, pw0, gain, pmin, pmax, resolution,
+        lengths, angles, reachable, J, pulses, clamped,
+    )
+    if rotary:
+        bad, out, cond = _rotary_verdict_kernel(reachable, angles, lo, hi, J, scale, scaled)
+        return bad == 0 and out == 0 and cond <= cond_max
+    for i in range(6):
+        if lengths[i] < len_min or lengths[i] > len_max:
+            return False
+    return kin.scaled_condition_kernel(J, scale, scaled) <= cond_max
+# fmt: on
+
+
 class _PrismaticTick:
     def __init__(self, platform: Platform):
         dummy = PulseMapper(platform, np.zeros(6))
-        self._tick = TickKinematics(platform, dummy)
+        self.kinematics = TickKinematics(platform, dummy)
 
     def __call__(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        r = self._tick(pose)
+        r = self.kinematics(pose)
         return r.leg_lengths_m, r.leg_jacobian

@@ -90,6 +90,8 @@ class SetpointValidator:
 
     def check_pose(self, pose: np.ndarray) -> None:
         """Raise :class:`Rejection` unless the pose is finite, in the envelope and reachable."""
+        if self._reachability.accepts(pose, self.lo, self.hi):  # one compiled call; reasons only on refusal
+            return
         if not np.all(np.isfinite(pose)):
             bad = [a for a, v in zip(AXES, pose, strict=True) if not np.isfinite(v)]
             raise Rejection("non_finite", f"non-finite value in {', '.join(bad)}")

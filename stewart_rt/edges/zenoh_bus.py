@@ -164,6 +164,7 @@ class BusCounters:
     publish_cpu_ns: int = 0  # bus-thread CPU time spent turning rows into messages and putting them
     intake_cpu_ns: int = 0  # intake-thread CPU time spent decoding and checking inputs
     intake_rests: int = 0  # times an intake used its CPU share and rested (a flood: rings drop, FIFOs hold the link)
+    inputs_superseded: int = 0  # setpoints and poses skipped unread: a newer one was already waiting
 
 
 class CpuBudget:
@@ -200,9 +201,10 @@ class ZenohBus:
     #: The publisher thread calls ``ports.on_input_idle`` this often (rejection summaries).
     IDLE_PERIOD_S = 0.25
     #: Each intake group's share of the CPU (and so of the GIL the loop needs) over each window. A
-    #: flood that would take more waits in Zenoh's channels. The streams' 3 % holds about 2 000
-    #: setpoints a second (13–25 µs each), twice a 1 kHz stream; the e-stop commands' 5 % about
-    #: 6 000 e-stop messages a second, which no operator sends. At 10 % each, the hostile flood of
+    #: flood that would take more waits in Zenoh's channels. The streams' 3 % checks about 300
+    #: setpoints a second (≈100 µs each as they arrive, on cold caches: docs/performance.md), and a
+    #: faster stream is thinned to the newest; the e-stop commands' 5 % takes about 1 000 e-stop
+    #: messages a second (≈50 µs each), which no operator sends. At 10 % each, the hostile flood of
     #: bench/bench_fuzz.py missed 26–29 deadlines per 10^4 ticks; at these, 8.6–22.6 (docs/zenoh.md).
     STREAM_CPU_SHARE = 0.03
     COMMAND_CPU_SHARE = 0.05
@@ -276,17 +278,17 @@ class ZenohBus:
         )
         self._intakes, self._intake_subs = [], []
         commands, streams = self._command_budget, self._stream_budget
-        for kind, key, port, counter, channel, budget in (
-            ("estop", k.estop, self.ports.on_estop_payload, "estops_received", fifo, commands),
-            ("release", k.release, self._release_port(), "releases_received", fifo, commands),
-            ("setpoint", k.setpoint, self.ports.on_setpoint_payload, "setpoints_received", ring, streams),
-            ("pose", k.pose_measured, self.ports.on_pose_payload, "poses_received", ring, streams),
+        for kind, key, port, counter, channel, budget, newest_only in (
+            ("estop", k.estop, self.ports.on_estop_payload, "estops_received", fifo, commands, False),
+            ("release", k.release, self._release_port(), "releases_received", fifo, commands, False),
+            ("setpoint", k.setpoint, self.ports.on_setpoint_payload, "setpoints_received", ring, streams, True),
+            ("pose", k.pose_measured, self.ports.on_pose_payload, "poses_received", ring, streams, True),
         ):
             sub = s.declare_subscriber(key, channel)
             self._intake_subs.append(sub)
             t = threading.Thread(
                 target=self._run_intake,
-                args=(kind, sub.handler, port, counter, budget),
+                args=(kind, sub.handler, port, counter, budget, newest_only),
                 name=f"zenoh-{kind}-{k.name}",
                 daemon=True,
             )
@@ -351,7 +353,13 @@ class ZenohBus:
         return refuse
 
     def _run_intake(
-        self, kind: str, handler: Any, port: Callable[[bytes], None], counter: str, budget: CpuBudget
+        self,
+        kind: str,
+        handler: Any,
+        port: Callable[[bytes], None],
+        counter: str,
+        budget: CpuBudget,
+        newest_only: bool,
     ) -> None:
         """Take one key's payloads from Zenoh's channel into the ports, in arrival order.
 
@@ -362,6 +370,11 @@ class ZenohBus:
         task. Decoding a hostile flood at line rate would otherwise hold the GIL most of the time,
         and the loop waits for the GIL every tick. An e-stop intake that must rest engages the
         e-stop first (``ports.on_estop_flood``): an engage may wait behind the flood.
+
+        With ``newest_only`` (setpoints, poses) the thread takes the newest payload waiting and
+        skips the older ones, counted in ``inputs_superseded``: the loop would only take the newest
+        anyway (a newest-wins hand-off), and checking each in turn lets a stream faster than the
+        intake queue up, each setpoint later than the one before.
         """
         counters = self.counters
         flooded = getattr(self.ports, "on_estop_flood", None) if kind == "estop" else None
@@ -374,6 +387,8 @@ class ZenohBus:
                 return
             setattr(counters, counter, getattr(counters, counter) + 1)
             while not self._stop.is_set():
+                if newest_only:
+                    sample = self._newest(handler, sample, counter)
                 with self._intake_lock:
                     rest_ns = budget.rest_ns(time.monotonic_ns())
                     if rest_ns == 0:
@@ -393,6 +408,20 @@ class ZenohBus:
                     with self._intake_lock:
                         flooded()
                 time.sleep(rest_ns * 1e-9)
+
+    def _newest(self, handler: Any, sample: zenoh.Sample, counter: str) -> zenoh.Sample:
+        """The newest payload in the ring, starting from ``sample``; the ones it skips are counted."""
+        counters = self.counters
+        while True:
+            try:
+                newer = handler.try_recv()
+            except Exception:  # closed by stop(): the next recv() says so
+                return sample
+            if newer is None:
+                return sample
+            sample = newer
+            setattr(counters, counter, getattr(counters, counter) + 1)
+            counters.inputs_superseded += 1
 
     def _call_idle(self) -> None:
         """``ports.on_input_idle`` (rejection summaries), from the publisher thread, between intakes."""
