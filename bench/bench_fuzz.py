@@ -12,10 +12,12 @@ Two runs of ``stewart-rt run`` on the simulated plant at 500 Hz with an MCAP log
 
 Reported: messages sent, accepted and rejected (the daemon's counters and the bus's), whether the
 daemon stayed alive and exited 0, missed deadlines and max compute / lateness against the quiet
-run (per 10^4 ticks), RSS growth from flood start to end, pulses outside their limits, and per-tick
-velocity / acceleration over the limits in the flood's MCAP log (the supervisor's own rule:
-``v_k = Δp/dt_k``, ``a_k = 2 Δv / (dt_k + dt_{k−1})`` on the rows' ``period_us``; the ticks around
-an e-stop engage are left out, since a hold e-stop stops the reference at once by design).
+run (per 10^4 ticks), missed deadlines in the flood daemon's own windows (``--rounds`` floods, each
+followed by a quiet window as long, pooled: the ratio in one process), RSS growth from flood start
+to end, pulses outside their limits, and per-tick velocity / acceleration over the limits in the
+flood's MCAP log (the supervisor's own rule: ``v_k = Δp/dt_k``, ``a_k = 2 Δv / (dt_k + dt_{k−1})``
+on the rows' ``period_us``; the ticks around an e-stop engage are left out, since a hold e-stop
+stops the reference at once by design).
 
 Run: ``python bench/bench_fuzz.py [--messages N] [--quick] [--cpu N]``. Figures are printed, never asserted.
 """
@@ -294,6 +296,28 @@ def window_stats(path: Path, windows: list[tuple[str, int, int]]) -> dict[str, d
     return out
 
 
+def missed_in_windows(path: Path, windows: list[tuple[str, int, int]]) -> dict[str, dict[str, int]]:
+    """Ticks and missed deadlines per window label, pooled over the windows with that label, from
+    the rows' cumulative ``missed_deadlines`` (a miss is charged to the window of the next row)."""
+    from stewart_rt.analysis.replay import rows_from_log
+    from stewart_rt.edges.mcap_reader import find_segments, read_log
+    from stewart_rt.msgs.rows import ROW_INT_INDEX
+
+    ints, _ = rows_from_log(read_log(find_segments(path), warn=False))
+    stamp, missed = ints[:, ROW_INT_INDEX["stamp_ns"]], ints[:, ROW_INT_INDEX["missed_deadlines"]]
+    out: dict[str, dict] = {}
+    for label, t0, t1 in windows:
+        idx = np.flatnonzero((stamp >= t0) & (stamp <= t1))
+        if len(idx) < 2:
+            continue
+        pooled = out.setdefault(label, {"ticks": 0, "missed_deadlines": 0, "per_window": []})
+        ticks, n_missed = len(idx) - 1, int(missed[idx[-1]] - missed[idx[0]])
+        pooled["ticks"] += ticks
+        pooled["missed_deadlines"] += n_missed
+        pooled["per_window"].append([ticks, n_missed])
+    return out
+
+
 # ------------------------------------------------------------------------------------- the log
 
 
@@ -368,6 +392,9 @@ def main() -> None:
     ap.add_argument("--messages", type=int, default=1_000_000)
     ap.add_argument("--quiet-s", type=float, default=20.0)
     ap.add_argument("--estop-every", type=int, default=20_000)
+    ap.add_argument(
+        "--rounds", type=int, default=3, help="flood windows in the flood daemon, each followed by a quiet one as long"
+    )
     ap.add_argument("--quick", action="store_true", help="20 000 messages, 5 s quiet run")
     ap.add_argument("--out", help="write the figures as JSON here too")
     ap.add_argument(
@@ -415,11 +442,29 @@ def main() -> None:
     rss0 = rss_kib(proc.pid)
     rss_marks: dict[int, int] = {}
     t0 = time.monotonic()
+    flood_start_ns = time.time_ns()
     sent = flood(
         session, args.messages, args.estop_every, on_progress=lambda i: rss_marks.update({i: rss_kib(proc.pid)})
     )
     flood_s = time.monotonic() - t0
-    time.sleep(2.0)  # let the intake drain and the summaries go out
+    # The same process, alternating: a quiet window as long as the flood, then another flood.
+    # A ratio from one pair of runs rests on a handful of misses; these windows pool more ticks.
+    windows_ab = [("flood", flood_start_ns, time.time_ns())]
+    first_flood_s = flood_s
+    for _ in range(args.rounds - 1):
+        t_quiet = time.time_ns()
+        time.sleep(first_flood_s)
+        windows_ab.append(("quiet", t_quiet, time.time_ns()))
+        t_flood = time.time_ns()
+        t1 = time.monotonic()
+        more = flood(session, args.messages, args.estop_every, seed=len(windows_ab))
+        flood_s += time.monotonic() - t1
+        windows_ab.append(("flood", t_flood, time.time_ns()))
+        for key, value in more.items():
+            sent[key] = sent.get(key, 0) + value
+    t_quiet = time.time_ns()
+    time.sleep(max(2.0, first_flood_s))  # lets the intake drain and the summaries go out
+    windows_ab.append(("quiet", t_quiet + 500_000_000, time.time_ns()))  # from 0.5 s after the flood
     alive = proc.poll() is None
     rss1 = rss_kib(proc.pid) if alive else 0
     status = query_status(session)
@@ -427,6 +472,7 @@ def main() -> None:
     result = stop(proc)
     log = check_log(work / "flood.mcap", safety)
     stalls = window_stats(work / "flood.mcap", windows)
+    alternating = missed_in_windows(work / "flood.mcap", windows_ab)
 
     c = status.counters if status else None
     per10k = lambda s: 1e4 * s.get("missed_deadlines", 0) / max(1, s.get("ticks", 1))  # noqa: E731
@@ -473,6 +519,11 @@ def main() -> None:
     q, f = figures["quiet"], figures["flood"]
     ratio = f["missed_per_10k_ticks"] / q["missed_per_10k_ticks"] if q["missed_per_10k_ticks"] else float("inf")
     figures["missed_deadline_ratio"] = ratio
+    for window in alternating.values():
+        window["missed_per_10k_ticks"] = per10k(window)
+    figures["alternating"] = alternating
+    aq, af = (alternating.get(k, {}).get("missed_per_10k_ticks", 0.0) for k in ("quiet", "flood"))
+    figures["alternating_missed_deadline_ratio"] = af / aq if aq else float("inf")
     print(json.dumps(figures, indent=2, default=float))
     print(
         f"\n{sent['total']:,} hostile messages in {flood_s:.1f} s ({figures['messages_per_s']:,.0f}/s); "
@@ -488,6 +539,14 @@ def main() -> None:
         f"pulses outside limits {log['pulses_outside_limits']}; "
         f"ticks over speed {log['speed_over_limit_ticks']}, over accel {log['accel_over_limit_ticks']} "
         f"(max ratios {log['max_speed_ratio']:.3f}, {log['max_accel_ratio']:.3f})"
+    )
+    aw = {k: alternating.get(k, {"ticks": 0, "missed_deadlines": 0}) for k in ("quiet", "flood")}
+    print(
+        f"one daemon, {args.rounds} flood windows of {args.messages:,} messages between quiet windows as long: "
+        f"quiet {aw['quiet']['missed_deadlines']} missed in {aw['quiet']['ticks']} ticks ({aq:.2f} per 10^4), "
+        f"flood {aw['flood']['missed_deadlines']} in {aw['flood']['ticks']} ({af:.2f} per 10^4): "
+        f"×{figures['alternating_missed_deadline_ratio']:.2f}\n"
+        f"  per window (ticks, missed): quiet {aw['quiet'].get('per_window')}, flood {aw['flood'].get('per_window')}"
     )
     print("\nper input kind, one at a time at 100/s (the loop's ticks meanwhile):")
     for kind, st in stalls.items():
