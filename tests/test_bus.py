@@ -14,7 +14,7 @@ import zenoh
 from test_bus_ports import LoopbackPorts, free_port, setpoint, wait_until
 
 from stewart_rt.config.loader import BusConfig
-from stewart_rt.edges.zenoh_bus import Keys, ZenohBus, name_of_key, validate_name
+from stewart_rt.edges.zenoh_bus import CpuBudget, Keys, ZenohBus, name_of_key, validate_name
 from stewart_rt.edges.zenoh_config import open_client_session
 from stewart_rt.msgs.messages import EStop, Event, PoseMeasured, Status, Telemetry, decode, encode
 
@@ -344,6 +344,40 @@ def test_status_telemetry_and_events_follow_the_published_schemas(make_bus, sess
     assert len(subs) == 2
 
 
+MS = 1_000_000  # ns
+
+
+def test_a_window_with_more_arrivals_than_a_stream_is_followed_by_one_at_the_flood_share():
+    budget = CpuBudget(0.03, 0.01, 0.005, flood_arrivals=50)  # 300 µs a 10 ms window, 50 µs after a flood
+    assert budget.rest_ns(0) == 0
+    budget.arrived(40)  # a 4 kHz stream: not a flood
+    budget.spend(250_000)
+    assert budget.rest_ns(5 * MS) == 0
+    budget.spend(100_000)
+    assert budget.rest_ns(6 * MS) == 4 * MS  # the share is spent: rest to the window's end
+    assert budget.rest_ns(10 * MS) == 0 and budget.flood_windows == 0  # a new window, full share
+    budget.arrived(51)
+    budget.spend(60_000)
+    assert budget.rest_ns(20 * MS) == 0 and budget.flood_windows == 1  # after 51 arrivals
+    budget.spend(60_000)
+    assert budget.rest_ns(21 * MS) == 9 * MS  # 60 µs is over the flood share's 50 µs
+    budget.arrived(3)
+    assert budget.rest_ns(30 * MS) == 0  # the flood is over: the full share again
+    budget.spend(250_000)
+    assert budget.rest_ns(31 * MS) == 0 and budget.flood_windows == 1
+    budget.arrived(500)
+    assert budget.rest_ns(55 * MS) == 0  # more than a window later: that flood is history
+    budget.spend(250_000)
+    assert budget.rest_ns(56 * MS) == 0 and budget.flood_windows == 1
+    commands = CpuBudget(0.05, 0.01)  # without flood_arrivals: the share never changes
+    assert commands.rest_ns(0) == 0
+    commands.arrived(10_000)
+    commands.spend(400_000)
+    assert commands.rest_ns(10 * MS) == 0
+    commands.spend(400_000)
+    assert commands.rest_ns(11 * MS) == 0 and commands.flood_windows == 0
+
+
 def spend_cpu(ns: int = 2_000_000) -> None:
     """Use ``ns`` of this thread's CPU time: several windows' worth of an intake group's share."""
     until = time.thread_time_ns() + ns
@@ -359,19 +393,19 @@ class CostlySetpointPorts(LoopbackPorts):
         super().on_setpoint_payload(payload)
 
 
-def test_a_stream_faster_than_the_intake_is_thinned_to_the_newest_within_its_cpu_share(make_bus, sessions):
-    """Issue 16: the intake keeps to its CPU share; Zenoh's ring keeps the newest meanwhile.
-    The intake skips to the newest payload waiting, so a stream it cannot keep up with does not
-    queue: checked setpoints are few, in order, and the last one sent is the target."""
+def test_a_stream_faster_than_the_intake_is_thinned_to_the_newest(make_bus, sessions):
+    """Issue 16: the intake skips to the newest payload waiting (Zenoh's ring keeps the newest
+    meanwhile), so a stream it cannot keep up with does not queue: checked setpoints are few, in
+    order, and the last one sent is the target. (CpuBudget's share: the tests above and below.)"""
     ports, bus, endpoint = make_bus(ports_type=CostlySetpointPorts)
     pub = publisher(sessions(endpoint), bus.keys.setpoint)
     for seq in range(1, 301):
         pub.put(setpoint([0, 0, 0, 0, 0.01, 0], seq=seq))
     assert wait_until(lambda: ports.target_seq == 300, timeout_s=30)
     c = bus.counters
-    assert c.intake_rests > 0
-    assert c.setpoints_received < 300  # the ring dropped older ones while the intake rested
-    assert c.inputs_superseded > 0  # and the intake skipped older ones it found waiting
+    # Whether the ring dropped any or the intake rested depends on how the puts and the checks
+    # interleave; that it skipped older ones waiting does not: 300 puts take far less than 300 × 2 ms.
+    assert c.setpoints_received <= 300 and c.inputs_superseded > 0
     checked = c.setpoints_received - c.inputs_superseded
     assert ports.counters.setpoints_accepted == checked  # each payload read was checked once
     accepted_seqs = [seq for seq, _, _ in ports.accepted]

@@ -165,23 +165,47 @@ class BusCounters:
     intake_cpu_ns: int = 0  # intake-thread CPU time spent decoding and checking inputs
     intake_rests: int = 0  # times an intake used its CPU share and rested (a flood: rings drop, FIFOs hold the link)
     inputs_superseded: int = 0  # setpoints and poses skipped unread: a newer one was already waiting
+    intake_flood_windows: int = 0  # stream intake windows spent at the flood share (STREAM_FLOOD_CPU_SHARE)
 
 
 class CpuBudget:
-    """A share of the CPU over fixed windows, spent by several threads in turn (under their lock)."""
+    """A share of the CPU over fixed windows, spent by several threads in turn (under their lock).
 
-    def __init__(self, share: float, window_s: float):
+    With ``flood_arrivals``, a window in which more payloads arrived than that (a stream the loop
+    could use is far below it) is followed by one at ``flood_share``: a flood then costs the
+    loop's GIL less.
+    """
+
+    def __init__(
+        self, share: float, window_s: float, flood_share: float | None = None, flood_arrivals: int | None = None
+    ):
         self.window_ns = int(window_s * 1e9)
         self.budget_ns = int(share * self.window_ns)
+        self.flood_budget_ns = int((share if flood_share is None else flood_share) * self.window_ns)
+        self.flood_arrivals = flood_arrivals
+        self.flood_windows = 0  # windows spent at the flood share
+        self._window_budget_ns = self.budget_ns
         self._window_end_ns = 0
         self._spent_ns = 0
+        self._arrivals = 0
+
+    def arrived(self, n: int = 1) -> None:
+        """Count payloads taken from a channel in this window (read or skipped)."""
+        self._arrivals += n
 
     def rest_ns(self, now_ns: int) -> int:
         """How long to rest before spending more: 0 to go ahead, else until the window ends."""
         if now_ns >= self._window_end_ns:
-            self._window_end_ns, self._spent_ns = now_ns + self.window_ns, 0
+            flooded = (
+                self.flood_arrivals is not None
+                and self._arrivals > self.flood_arrivals
+                and now_ns < self._window_end_ns + self.window_ns  # else that window is history
+            )
+            self._window_budget_ns = self.flood_budget_ns if flooded else self.budget_ns
+            self.flood_windows += flooded
+            self._window_end_ns, self._spent_ns, self._arrivals = now_ns + self.window_ns, 0, 0
             return 0
-        return self._window_end_ns - now_ns if self._spent_ns >= self.budget_ns else 0
+        return self._window_end_ns - now_ns if self._spent_ns >= self._window_budget_ns else 0
 
     def spend(self, ns: int) -> None:
         self._spent_ns += ns
@@ -209,6 +233,12 @@ class ZenohBus:
     STREAM_CPU_SHARE = 0.03
     COMMAND_CPU_SHARE = 0.05
     INTAKE_WINDOW_S = 0.01
+    #: The streams' share in a window after one with more than ``STREAM_FLOOD_ARRIVALS`` setpoints
+    #: and poses (5 000 a second, five times a 1 kHz stream): a flood. The e-stop commands keep
+    #: theirs: at 0.5 % too, their FIFO held the flooding link so long that the daemon's RSS grew
+    #: 20–29 MB over bench_fuzz's floods, against 6–10 MB (docs/zenoh.md).
+    STREAM_FLOOD_CPU_SHARE = 0.005
+    STREAM_FLOOD_ARRIVALS = 50
 
     def __init__(self, ports: Ports, bus_config: BusConfig, *, poll_s: float = 0.002):
         self.ports = ports
@@ -235,8 +265,11 @@ class ZenohBus:
         # The intake threads call the ports one at a time. E-stop commands and the streams
         # (setpoints, poses) each spend their own CPU budget: a setpoint flood cannot delay an engage.
         self._intake_lock = threading.Lock()
-        self._command_budget = CpuBudget(self.COMMAND_CPU_SHARE, self.INTAKE_WINDOW_S)
-        self._stream_budget = CpuBudget(self.STREAM_CPU_SHARE, self.INTAKE_WINDOW_S)
+        window = self.INTAKE_WINDOW_S
+        self._command_budget = CpuBudget(self.COMMAND_CPU_SHARE, window)
+        self._stream_budget = CpuBudget(
+            self.STREAM_CPU_SHARE, window, self.STREAM_FLOOD_CPU_SHARE, self.STREAM_FLOOD_ARRIVALS
+        )
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> ZenohBus:
@@ -377,6 +410,7 @@ class ZenohBus:
         intake queue up, each setpoint later than the one before.
         """
         counters = self.counters
+        streams = self._stream_budget
         flooded = getattr(self.ports, "on_estop_flood", None) if kind == "estop" else None
         while not self._stop.is_set():
             try:
@@ -386,11 +420,16 @@ class ZenohBus:
                     log.error("%s intake stopped: %s", kind, exc)
                 return
             setattr(counters, counter, getattr(counters, counter) + 1)
+            arrivals = 1
             while not self._stop.is_set():
                 if newest_only:
-                    sample = self._newest(handler, sample, counter)
+                    sample, skipped = self._newest(handler, sample, counter)
+                    arrivals += skipped
                 with self._intake_lock:
                     rest_ns = budget.rest_ns(time.monotonic_ns())
+                    budget.arrived(arrivals)
+                    arrivals = 0
+                    counters.intake_flood_windows = streams.flood_windows
                     if rest_ns == 0:
                         cpu_before = time.thread_time_ns()
                         try:
@@ -409,17 +448,19 @@ class ZenohBus:
                         flooded()
                 time.sleep(rest_ns * 1e-9)
 
-    def _newest(self, handler: Any, sample: zenoh.Sample, counter: str) -> zenoh.Sample:
-        """The newest payload in the ring, starting from ``sample``; the ones it skips are counted."""
+    def _newest(self, handler: Any, sample: zenoh.Sample, counter: str) -> tuple[zenoh.Sample, int]:
+        """The newest payload in the ring, starting from ``sample``, and how many it skipped (counted)."""
         counters = self.counters
+        skipped = 0
         while True:
             try:
                 newer = handler.try_recv()
             except Exception:  # closed by stop(): the next recv() says so
-                return sample
+                return sample, skipped
             if newer is None:
-                return sample
+                return sample, skipped
             sample = newer
+            skipped += 1
             setattr(counters, counter, getattr(counters, counter) + 1)
             counters.inputs_superseded += 1
 
