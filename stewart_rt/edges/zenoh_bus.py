@@ -229,7 +229,8 @@ class ZenohBus:
     #: setpoints a second (≈100 µs each as they arrive, on cold caches: docs/performance.md), and a
     #: faster stream is thinned to the newest; the e-stop commands' 5 % takes about 1 000 e-stop
     #: messages a second (≈50 µs each), which no operator sends. At 10 % each, the hostile flood of
-    #: bench/bench_fuzz.py missed 26–29 deadlines per 10^4 ticks; at these, 8.6–22.6 (docs/zenoh.md).
+    #: bench/bench_fuzz.py missed 26–29 deadlines per 10^4 ticks; at these, 8.6–22.6 (whole runs,
+    #: which dilute the flood: docs/zenoh.md counts inside its windows too).
     STREAM_CPU_SHARE = 0.03
     COMMAND_CPU_SHARE = 0.05
     INTAKE_WINDOW_S = 0.01
