@@ -271,50 +271,37 @@ def stall_probes(session, per_kind: int = 100, spacing_s: float = 0.01) -> list[
     return windows
 
 
-def window_stats(path: Path, windows: list[tuple[str, int, int]]) -> dict[str, dict[str, float]]:
+def window_stats(path: Path, windows: list[tuple[str, int, int]]) -> dict[str, dict]:
+    """Per label, pooled over its windows (label, wall ns from, to): the loop's ticks there, their
+    compute and lateness, and the deadlines missed inside them, from the rows' running count (a
+    miss is charged to the window of the next row), also window by window as (ticks, missed)."""
     from stewart_rt.analysis.replay import rows_from_log
     from stewart_rt.edges.mcap_reader import find_segments, read_log
     from stewart_rt.msgs.rows import ROW_INT_INDEX, ROW_SLICES
 
     ints, floats = rows_from_log(read_log(find_segments(path), warn=False))
-    stamp = ints[:, ROW_INT_INDEX["stamp_ns"]]
+    stamp, missed = ints[:, ROW_INT_INDEX["stamp_ns"]], ints[:, ROW_INT_INDEX["missed_deadlines"]]
     comp = floats[:, ROW_SLICES["compute_us"]][:, 0]
     late = floats[:, ROW_SLICES["lateness_us"]][:, 0]
+    selections: dict[str, list[np.ndarray]] = {}
+    for label, t0, t1 in windows:
+        idx = np.flatnonzero((stamp >= t0) & (stamp <= t1))
+        if len(idx) >= 2:
+            selections.setdefault(label, []).append(idx)
     out = {}
-    for kind, t0, t1 in windows:
-        sel = (stamp >= t0) & (stamp <= t1)
-        if not sel.any():
-            continue
-        out[kind] = {
-            "ticks": int(sel.sum()),
+    for label, parts in selections.items():
+        sel = np.concatenate(parts)
+        per_window = [[len(idx) - 1, int(missed[idx[-1]] - missed[idx[0]])] for idx in parts]
+        out[label] = {
+            "ticks": sum(t for t, _ in per_window),
+            "missed_deadlines": sum(m for _, m in per_window),
+            "per_window": per_window,
             "compute_p50_us": float(np.median(comp[sel])),
             "compute_p99_us": float(np.percentile(comp[sel], 99)),
             "compute_max_us": float(comp[sel].max()),
             "lateness_p99_us": float(np.percentile(late[sel], 99)),
             "lateness_max_us": float(late[sel].max()),
         }
-    return out
-
-
-def missed_in_windows(path: Path, windows: list[tuple[str, int, int]]) -> dict[str, dict[str, int]]:
-    """Ticks and missed deadlines per window label, pooled over the windows with that label, from
-    the rows' cumulative ``missed_deadlines`` (a miss is charged to the window of the next row)."""
-    from stewart_rt.analysis.replay import rows_from_log
-    from stewart_rt.edges.mcap_reader import find_segments, read_log
-    from stewart_rt.msgs.rows import ROW_INT_INDEX
-
-    ints, _ = rows_from_log(read_log(find_segments(path), warn=False))
-    stamp, missed = ints[:, ROW_INT_INDEX["stamp_ns"]], ints[:, ROW_INT_INDEX["missed_deadlines"]]
-    out: dict[str, dict] = {}
-    for label, t0, t1 in windows:
-        idx = np.flatnonzero((stamp >= t0) & (stamp <= t1))
-        if len(idx) < 2:
-            continue
-        pooled = out.setdefault(label, {"ticks": 0, "missed_deadlines": 0, "per_window": []})
-        ticks, n_missed = len(idx) - 1, int(missed[idx[-1]] - missed[idx[0]])
-        pooled["ticks"] += ticks
-        pooled["missed_deadlines"] += n_missed
-        pooled["per_window"].append([ticks, n_missed])
     return out
 
 
@@ -471,8 +458,9 @@ def main() -> None:
     session.close()
     result = stop(proc)
     log = check_log(work / "flood.mcap", safety)
-    stalls = window_stats(work / "flood.mcap", windows)
-    alternating = missed_in_windows(work / "flood.mcap", windows_ab)
+    by_label = window_stats(work / "flood.mcap", windows + windows_ab)
+    alternating = {k: by_label.pop(k) for k in ("quiet", "flood") if k in by_label}
+    stalls = by_label
 
     c = status.counters if status else None
     per10k = lambda s: 1e4 * s.get("missed_deadlines", 0) / max(1, s.get("ticks", 1))  # noqa: E731
@@ -523,7 +511,7 @@ def main() -> None:
         window["missed_per_10k_ticks"] = per10k(window)
     figures["alternating"] = alternating
     aq, af = (alternating.get(k, {}).get("missed_per_10k_ticks", 0.0) for k in ("quiet", "flood"))
-    figures["alternating_missed_deadline_ratio"] = af / aq if aq else float("inf")
+    figures["alternating_missed_deadline_ratio"] = af / aq if aq else float("inf") if af else float("nan")
     print(json.dumps(figures, indent=2, default=float))
     print(
         f"\n{sent['total']:,} hostile messages in {flood_s:.1f} s ({figures['messages_per_s']:,.0f}/s); "

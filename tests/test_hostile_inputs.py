@@ -409,6 +409,7 @@ def test_a_flood_of_bad_setpoints_over_the_bus_leaves_faults_and_estops_in_the_l
     # Zenoh's ring of 64 kept the newest while the intake worked; older ones went unread, uncounted,
     # and of those it read, the intake checked only the newest waiting each time.
     assert 64 <= bus.counters.setpoints_received <= 5000 and bus.counters.inputs_superseded > 0
+    assert bus.intake_flood_windows > 0  # and took the flood share after windows of over 50 arrivals
     assert d.daemon.counters.setpoints_accepted == 0
 
 

@@ -181,8 +181,10 @@ def test_compiled_reachability_agrees_with_check_pose(rotary, thesis, u):
         reasons = check_pose(platform, pose, condition_number_max=30.0).reasons
         assert fast.reasons(pose) == reasons
         unbounded = np.full(6, np.inf)
-        assert fast.accepts(pose, -unbounded, unbounded) == (not reasons)  # the one-call accept path
-        assert not fast.accepts(pose, -unbounded, np.minimum(pose, unbounded) - 1e-9)  # an envelope bound
+        assert fast.verdict(pose, -unbounded, unbounded).accepted == (not reasons)  # the one-call accept path
+        below = fast.verdict(pose, -unbounded, pose - 1e-9)  # every axis over an envelope bound
+        assert not below.accepted and below.outside_axes == 0b111111
+        assert fast.reasons_of(below) == reasons  # the envelope does not change the reachability
 
 
 @pytest.mark.parametrize("preset", ["rotary", "thesis"])

@@ -27,6 +27,16 @@ def validator(rotary):
     return SetpointValidator(rotary, SafetyConfig(), PulseMapper(rotary, kin.home_servo_angles(rotary)))
 
 
+def test_a_refusal_names_the_axes_from_the_compiled_verdict(validator):
+    with pytest.raises(Rejection) as err:
+        validator.check_pose(np.array([0.0, np.nan, 0.0, 0.0, 0.0, np.inf]))
+    assert err.value.reason == "non_finite" and str(err.value).endswith("non-finite value in y, yaw")
+    with pytest.raises(Rejection) as err:
+        validator.check_pose(np.array([0.04, 0.0, -0.03, 0.0, 0.0, 0.0]))
+    assert err.value.reason == "out_of_envelope"
+    assert str(err.value).endswith("out of envelope: x=0.04 outside [-0.03, 0.03]; z=-0.03 outside [-0.025, 0.025]")
+
+
 def test_valid_setpoint_passes(validator):
     pose = validator.check(sp([0.01, 0, 0.005, 0, 0.05, 0]), NOW)
     assert pose[0] == 0.01

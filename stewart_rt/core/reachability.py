@@ -8,7 +8,9 @@ the bound.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -109,66 +111,70 @@ def check_pose(
     )
 
 
+class PoseVerdict(NamedTuple):
+    """What :func:`_verdict_kernel` found: leg (or axis) bit masks and the condition number."""
+
+    accepted: bool
+    non_finite_axes: int  # axes that are NaN or infinite (then nothing else is computed)
+    outside_axes: int  # axes outside the envelope
+    no_solution_legs: int  # rotary legs without a real eq. 2.43 solution
+    outside_limits_legs: int  # rotary legs solved, outside their angle limits
+    outside_stroke_legs: int  # prismatic legs outside their stroke (eq. 2.61)
+    condition_number: float
+
+
 class ReachabilityChecker:
     """:func:`check_pose`'s verdict through the compiled tick kernel, for the setpoint hot path.
 
     Same rules (eq. 2.43 solutions, angle limits or stroke, condition number of the scaled leg
-    Jacobian) at a few µs instead of ≈150 µs; tests check it agrees with :func:`check_pose`.
+    Jacobian), plus the setpoint envelope, as one compiled call of a few µs; tests check it agrees
+    with :func:`check_pose`. After a sleep, on cold caches, each numpy or compiled call costs tens
+    of µs on this VM, which is why it is one call (docs/performance.md).
     """
 
     def __init__(self, platform: Platform, mapper: PulseMapper | None, condition_number_max: float):
         self.platform = platform
-        if mapper is None:
+        if mapper is None:  # prismatic legs need no pulses: a dummy calibration feeds the tick kernel
             home = kin.home_servo_angles(platform) if platform.is_rotary else np.zeros(6)
-            mapper = PulseMapper(platform, home) if platform.is_rotary else None
-        if mapper is not None:
-            self._tick: TickKinematics | None = TickKinematics(platform, mapper)
-            self._tick_prismatic: _PrismaticTick | None = None
-            kinematics = self._tick
-        else:
-            self._tick, self._tick_prismatic = None, _PrismaticTick(platform)
-            kinematics = self._tick_prismatic.kinematics
+            mapper = PulseMapper(platform, home)
+        kinematics = TickKinematics(platform, mapper)
         self.condition_number_max = condition_number_max
-        self._lo = np.array([c.angle_min_rad for c in platform.calibration], dtype=float)
-        self._hi = np.array([c.angle_max_rad for c in platform.calibration], dtype=float)
-        self._scale = kin.condition_scale(platform)
-        self._scaled = np.empty((6, 6))
         r = kinematics.result
         outputs = (r.leg_lengths_m, r.servo_angles_rad, r.reachable, r.leg_jacobian, r.pulse_widths_us, r.clamped)
-        stroke = (float(platform.leg_length_min_m), float(platform.leg_length_max_m))
-        verdict = (platform.is_rotary, self._lo, self._hi, *stroke, self._scale, self._scaled)
-        self._accepts_args = (*kinematics.kernel_args, *outputs, *verdict, float(condition_number_max))
+        limits = (
+            platform.is_rotary,
+            np.array([c.angle_min_rad for c in platform.calibration], dtype=float),
+            np.array([c.angle_max_rad for c in platform.calibration], dtype=float),
+            float(platform.leg_length_min_m),
+            float(platform.leg_length_max_m),
+        )
+        condition = (kin.condition_scale(platform), np.empty((6, 6)), float(condition_number_max))
+        self._args = (*kinematics.kernel_args, *outputs, *limits, *condition)
+        self._unbounded = (np.full(6, -np.inf), np.full(6, np.inf))
 
-    def accepts(self, pose: np.ndarray, envelope_min: np.ndarray, envelope_max: np.ndarray) -> bool:
-        """Whether the pose is finite, inside the envelope and reachable (:meth:`reasons` empty), as
-        one compiled call: the setpoint intake's accept path. After a sleep, on cold caches, each
-        numpy or compiled call costs tens of µs here, so five of them cost ≈200 µs (docs/performance.md)."""
+    def verdict(self, pose: np.ndarray, envelope_min: np.ndarray, envelope_max: np.ndarray) -> PoseVerdict:
+        """Finite, inside the envelope, reachable and well conditioned: one compiled call."""
         if pose.dtype != np.float64 or not pose.flags.c_contiguous:  # one compiled signature
             pose = np.ascontiguousarray(pose, dtype=np.float64)
-        return bool(_accepts_kernel(pose, envelope_min, envelope_max, *self._accepts_args))
+        return PoseVerdict(*_verdict_kernel(pose, envelope_min, envelope_max, *self._args))
 
     def reasons(self, pose: np.ndarray) -> list[str]:
         """Why the (finite) pose is not reachable; an empty list means it is."""
+        return self.reasons_of(self.verdict(pose, *self._unbounded))
+
+    def reasons_of(self, v: PoseVerdict) -> list[str]:
+        """The reachability part of a verdict in words (not the envelope's)."""
         reasons: list[str] = []
-        if self._tick is not None:
-            r = self._tick(pose)
-            bad, out, cond = _rotary_verdict_kernel(
-                r.reachable, r.servo_angles_rad, self._lo, self._hi, r.leg_jacobian, self._scale, self._scaled
+        if v.no_solution_legs:
+            reasons.append(f"no real servo angle (eq. 2.43) on legs {_legs(v.no_solution_legs)}")
+        if v.outside_limits_legs:
+            reasons.append(f"servo angle outside its limits on legs {_legs(v.outside_limits_legs)}")
+        if v.outside_stroke_legs:
+            reasons.append(f"leg length outside its stroke (eq. 2.61) on legs {_legs(v.outside_stroke_legs)}")
+        if not v.condition_number <= self.condition_number_max:
+            reasons.append(
+                f"near-singular pose: condition number {v.condition_number:.1f} exceeds {self.condition_number_max:g}"
             )
-            if bad:
-                reasons.append(f"no real servo angle (eq. 2.43) on legs {_legs(bad)}")
-            if out:
-                reasons.append(f"servo angle outside its limits on legs {_legs(out)}")
-        else:
-            assert self._tick_prismatic is not None  # invariant: built when there is no pulse mapper
-            lengths, J = self._tick_prismatic(pose)
-            out_of_stroke = (lengths < self.platform.leg_length_min_m) | (lengths > self.platform.leg_length_max_m)
-            if out_of_stroke.any():
-                legs = [int(i) + 1 for i in np.flatnonzero(out_of_stroke)]
-                reasons.append(f"leg length outside its stroke (eq. 2.61) on legs {legs}")
-            cond = kin.scaled_condition_kernel(J, self._scale, self._scaled)
-        if not cond <= self.condition_number_max:
-            reasons.append(f"near-singular pose: condition number {cond:.1f} exceeds {self.condition_number_max:g}")
         return reasons
 
 
@@ -176,56 +182,41 @@ def _legs(bits: int) -> list[int]:
     return [i + 1 for i in range(6) if bits >> i & 1]
 
 
-# The verdict as compiled calls: numpy's SVD wrapper, boolean masks and errstate cost ≈15 µs of a
-# setpoint's ≈25 µs on the intake thread, which shares the loop's GIL.
-
-
-@njit(cache=True)
-def _rotary_verdict_kernel(reachable, angles, lo, hi, J, scale, scaled):  # pragma: no cover - compiled
-    """Bits of the legs without a real eq. 2.43 solution, bits of the (solved) legs outside their
-    angle limits, and the scaled condition number."""
-    bad = 0
-    out = 0
-    for i in range(6):
-        if not reachable[i]:
-            bad |= 1 << i
-        elif angles[i] < lo[i] or angles[i] > hi[i]:
-            out |= 1 << i
-    return bad, out, kin.scaled_condition_kernel(J, scale, scaled)
-
-
 # fmt: off
 @njit(cache=True)
-def _accepts_kernel(
+def _verdict_kernel(
     pose, env_lo, env_hi,
     base, anchors, beta, r_m, rod, h0, home, pw0, gain, pmin, pmax, resolution,
     lengths, angles, reachable, J, pulses, clamped,
     rotary, lo, hi, len_min, len_max, scale, scaled, cond_max,
 ):  # pragma: no cover - compiled
-    """:meth:`ReachabilityChecker.accepts`: finite and in the envelope, then the tick kernel's
-    kinematics and :meth:`ReachabilityChecker.reasons`' verdict, with no allocation."""
+    """:class:`PoseVerdict`'s fields: the envelope, then the tick kernel's eq. 2.18/2.43/2.55 and
+    the scaled condition number (eq. 2.58), with no allocation."""
+    non_finite = 0
+    outside = 0
     for i in range(6):
-        if not (env_lo[i] <= pose[i] <= env_hi[i]):  # False for NaN too
-            return False
+        if not math.isfinite(pose[i]):
+            non_finite |= 1 << i
+        elif pose[i] < env_lo[i] or pose[i] > env_hi[i]:
+            outside |= 1 << i
+    if non_finite:
+        return False, non_finite, outside, 0, 0, 0, math.inf
     tick_kinematics_kernel(
         pose, base, anchors, beta, r_m, rod, h0, home, pw0, gain, pmin, pmax, resolution,
         lengths, angles, reachable, J, pulses, clamped,
     )
-    if rotary:
-        bad, out, cond = _rotary_verdict_kernel(reachable, angles, lo, hi, J, scale, scaled)
-        return bad == 0 and out == 0 and cond <= cond_max
+    bad = 0
+    out = 0
+    stroke = 0
     for i in range(6):
-        if lengths[i] < len_min or lengths[i] > len_max:
-            return False
-    return kin.scaled_condition_kernel(J, scale, scaled) <= cond_max
+        if rotary:
+            if not reachable[i]:
+                bad |= 1 << i
+            elif angles[i] < lo[i] or angles[i] > hi[i]:
+                out |= 1 << i
+        elif lengths[i] < len_min or lengths[i] > len_max:
+            stroke |= 1 << i
+    cond = kin.scaled_condition_kernel(J, scale, scaled)
+    accepted = outside == 0 and bad == 0 and out == 0 and stroke == 0 and cond <= cond_max
+    return accepted, non_finite, outside, bad, out, stroke, cond
 # fmt: on
-
-
-class _PrismaticTick:
-    def __init__(self, platform: Platform):
-        dummy = PulseMapper(platform, np.zeros(6))
-        self.kinematics = TickKinematics(platform, dummy)
-
-    def __call__(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        r = self.kinematics(pose)
-        return r.leg_lengths_m, r.leg_jacobian

@@ -89,22 +89,23 @@ class SetpointValidator:
         self._reachability = ReachabilityChecker(platform, mapper, safety.condition_number_max)
 
     def check_pose(self, pose: np.ndarray) -> None:
-        """Raise :class:`Rejection` unless the pose is finite, in the envelope and reachable."""
-        if self._reachability.accepts(pose, self.lo, self.hi):  # one compiled call; reasons only on refusal
+        """Raise :class:`Rejection` unless the pose is finite, in the envelope and reachable: one
+        compiled verdict, put in words only for a refusal."""
+        v = self._reachability.verdict(pose, self.lo, self.hi)
+        if v.accepted:
             return
-        if not np.all(np.isfinite(pose)):
-            bad = [a for a, v in zip(AXES, pose, strict=True) if not np.isfinite(v)]
-            raise Rejection("non_finite", f"non-finite value in {', '.join(bad)}")
-        out = (pose < self.lo) | (pose > self.hi)
-        if out.any():
+        if v.non_finite_axes:
+            raise Rejection("non_finite", f"non-finite value in {', '.join(_axes(v.non_finite_axes))}")
+        if v.outside_axes:
             parts = [
-                f"{AXES[i]}={pose[i]:.4g} outside [{self.lo[i]:.4g}, {self.hi[i]:.4g}]" for i in np.flatnonzero(out)
+                f"{AXES[i]}={pose[i]:.4g} outside [{self.lo[i]:.4g}, {self.hi[i]:.4g}]"
+                for i in range(6)
+                if v.outside_axes >> i & 1
             ]
             raise Rejection("out_of_envelope", "out of envelope: " + "; ".join(parts))
-        reasons = self._reachability.reasons(pose)
-        if reasons:
-            near_singular_only = all("condition number" in r for r in reasons)
-            raise Rejection("near_singular" if near_singular_only else "unreachable", "; ".join(reasons))
+        reasons = self._reachability.reasons_of(v)
+        near_singular_only = all("condition number" in r for r in reasons)
+        raise Rejection("near_singular" if near_singular_only else "unreachable", "; ".join(reasons))
 
     def check(self, setpoint: SetpointFields, now_ns: int) -> np.ndarray:
         """Validate a decoded setpoint; returns the target pose or raises :class:`Rejection`.
@@ -137,6 +138,10 @@ class SetpointValidator:
     def sources(self) -> int:
         """How many sources' sequences are remembered now."""
         return len(self._last_seq)
+
+
+def _axes(bits: int) -> list[str]:
+    return [AXES[i] for i in range(6) if bits >> i & 1]
 
 
 def check_stamp(stamp_ns: int, now_ns: int, max_age_s: float, what: str) -> None:

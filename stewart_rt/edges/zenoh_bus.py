@@ -165,7 +165,6 @@ class BusCounters:
     intake_cpu_ns: int = 0  # intake-thread CPU time spent decoding and checking inputs
     intake_rests: int = 0  # times an intake used its CPU share and rested (a flood: rings drop, FIFOs hold the link)
     inputs_superseded: int = 0  # setpoints and poses skipped unread: a newer one was already waiting
-    intake_flood_windows: int = 0  # stream intake windows spent at the flood share (STREAM_FLOOD_CPU_SHARE)
 
 
 class CpuBudget:
@@ -271,6 +270,11 @@ class ZenohBus:
         self._stream_budget = CpuBudget(
             self.STREAM_CPU_SHARE, window, self.STREAM_FLOOD_CPU_SHARE, self.STREAM_FLOOD_ARRIVALS
         )
+
+    @property
+    def intake_flood_windows(self) -> int:
+        """Windows the stream intake spent at its flood share (``STREAM_FLOOD_CPU_SHARE``)."""
+        return self._stream_budget.flood_windows
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> ZenohBus:
@@ -411,7 +415,6 @@ class ZenohBus:
         intake queue up, each setpoint later than the one before.
         """
         counters = self.counters
-        streams = self._stream_budget
         flooded = getattr(self.ports, "on_estop_flood", None) if kind == "estop" else None
         while not self._stop.is_set():
             try:
@@ -430,7 +433,6 @@ class ZenohBus:
                     rest_ns = budget.rest_ns(time.monotonic_ns())
                     budget.arrived(arrivals)
                     arrivals = 0
-                    counters.intake_flood_windows = streams.flood_windows
                     if rest_ns == 0:
                         cpu_before = time.thread_time_ns()
                         try:
