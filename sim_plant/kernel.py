@@ -206,21 +206,29 @@ def _evaluate(
                 + small[r, _RI + 2] * small[k, _R + 2]
             )
 
-    mats[_MM : _MM + 6, :] = 0.0
-    for r in range(3):
-        mats[_MM + r, r] = m
-        for k in range(3):
-            mats[_MM + 3 + r, 3 + k] = small[r, _IO + k]
-    # m[c]× lower-left, −m[c]× upper-right
-    mats[_MM + 3, 1] = -m * c2
-    mats[_MM + 3, 2] = m * c1
-    mats[_MM + 4, 0] = m * c2
-    mats[_MM + 4, 2] = -m * c0
-    mats[_MM + 5, 0] = -m * c1
-    mats[_MM + 5, 1] = m * c0
-    for r in range(3):
-        for k in range(3):
-            mats[_MM + r, 3 + k] = mats[_MM + 3 + k, r]
+    rotary = params[P_ROTARY] > 0.5
+    mu = params[P_LEG_MU]
+    ml = params[P_LEG_ML]
+    leg_masses = (mu > 0.0 or ml > 0.0) and not rotary
+    full_mass_matrix = rotary or leg_masses  # else the Schur complement below reads I_O, c and m only
+    if full_mass_matrix:
+        for r in range(6):
+            for k in range(6):
+                mats[_MM + r, k] = 0.0
+        for r in range(3):
+            mats[_MM + r, r] = m
+            for k in range(3):
+                mats[_MM + 3 + r, 3 + k] = small[r, _IO + k]
+        # m[c]× lower-left, −m[c]× upper-right
+        mats[_MM + 3, 1] = -m * c2
+        mats[_MM + 3, 2] = m * c1
+        mats[_MM + 4, 0] = m * c2
+        mats[_MM + 4, 2] = -m * c0
+        mats[_MM + 5, 0] = -m * c1
+        mats[_MM + 5, 1] = m * c0
+        for r in range(3):
+            for k in range(3):
+                mats[_MM + r, 3 + k] = mats[_MM + 3 + k, r]
 
     # rhs = [m g − m ω×(ω×c), m c×g − ω×I_O ω] + W_ext
     wc0 = w1 * c2 - w2 * c1
@@ -248,10 +256,6 @@ def _evaluate(
     h4 += params[_WRENCH + 4]
     h5 += params[_WRENCH + 5]
 
-    rotary = params[P_ROTARY] > 0.5
-    mu = params[P_LEG_MU]
-    ml = params[P_LEG_ML]
-    leg_masses = (mu > 0.0 or ml > 0.0) and not rotary
     r_m = params[P_ARM]
     S = params[P_ROD]
     for i in range(6):
@@ -445,7 +449,7 @@ def _evaluate(
         out[3, i] = tau
     vecs[_RHS, 0], vecs[_RHS, 1], vecs[_RHS, 2], vecs[_RHS, 3], vecs[_RHS, 4], vecs[_RHS, 5] = h0, h1, h2, h3, h4, h5
 
-    if rotary or leg_masses:
+    if full_mass_matrix:
         if not _solve_spd6(mats, vecs):
             info[0] = -1
             return STATUS_NOT_FINITE
