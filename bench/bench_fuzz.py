@@ -19,7 +19,12 @@ flood's MCAP log (the supervisor's own rule: ``v_k = Δp/dt_k``, ``a_k = 2 Δv /
 on the rows' ``period_us``; the ticks around an e-stop engage are left out, since a hold e-stop
 stops the reference at once by design).
 
-Run: ``python bench/bench_fuzz.py [--messages N] [--quick] [--cpu N]``. Figures are printed, never asserted.
+``--cpu N`` pins the daemon's loop as the shipped unit does (the daemon then keeps CPU N for the
+loop alone); ``--sender-cpu M`` keeps this process, the sender, on CPU M, as an attacker on another
+host is (its packets' work lands on the CPU that takes the NIC's interrupts, not the loop's).
+
+Run: ``python bench/bench_fuzz.py [--messages N] [--quick] [--cpu N] [--sender-cpu M]``. Figures are
+printed, never asserted.
 """
 
 from __future__ import annotations
@@ -59,6 +64,12 @@ def rss_kib(pid: int) -> int:
 RX_LIMIT: int | None = None  # --rx-limit: Zenoh's own transport limit on received messages
 LOOP_CPU: int | None = None  # --cpu: pin the daemon's loop thread, as the shipped unit does
 PRELOAD: str | None = None  # --preload: a shared library (an allocator) LD_PRELOADed into the daemon
+SENDER_CPU: int | None = None  # --sender-cpu: this process (the attacker) on one CPU, the daemon on all
+ALL_CPUS = frozenset(os.sched_getaffinity(0))
+
+
+def _on_all_cpus() -> None:  # in the daemon's child before exec: it must not inherit the sender's CPU
+    os.sched_setaffinity(0, ALL_CPUS)
 
 
 def start_daemon(endpoint: str, log: Path, duration_s: float | None = None) -> subprocess.Popen:
@@ -83,7 +94,14 @@ def start_daemon(endpoint: str, log: Path, duration_s: float | None = None) -> s
     env = None
     if PRELOAD is not None:  # another allocator for the daemon alone (the sender keeps its own)
         env = {**os.environ, "LD_PRELOAD": PRELOAD}
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=_on_all_cpus if SENDER_CPU is not None else None,
+    )
 
 
 def wait_alive(session, timeout_s: float = 120.0) -> None:
@@ -392,12 +410,21 @@ def main() -> None:
     )
     ap.add_argument("--cpu", type=int, metavar="N", help="pin the daemon's loop to CPU N (the unit's --cpu 1)")
     ap.add_argument("--preload", metavar="LIB", help="LD_PRELOAD this library into the daemon (e.g. jemalloc)")
+    ap.add_argument(
+        "--sender-cpu",
+        type=int,
+        metavar="N",
+        help="keep this process, the sender, on CPU N (an attacker on another host: its packets' work "
+        "lands where the NIC's interrupts do, not on the loop's CPU)",
+    )
     args = ap.parse_args()
     if args.quick:
         args.messages, args.quiet_s, args.estop_every = 20_000, 5.0, 2_000
 
-    global RX_LIMIT, LOOP_CPU, PRELOAD
-    RX_LIMIT, LOOP_CPU, PRELOAD = args.rx_limit, args.cpu, args.preload
+    global RX_LIMIT, LOOP_CPU, PRELOAD, SENDER_CPU
+    RX_LIMIT, LOOP_CPU, PRELOAD, SENDER_CPU = args.rx_limit, args.cpu, args.preload, args.sender_cpu
+    if SENDER_CPU is not None:  # before any thread starts: they inherit it
+        os.sched_setaffinity(0, {SENDER_CPU})
     sys.path.insert(0, str(ROOT))
     from stewart_rt.config.loader import load_config
     from stewart_rt.edges.zenoh_config import open_client_session

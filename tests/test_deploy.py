@@ -298,27 +298,53 @@ def test_the_heartbeat_stops_feeding_when_the_loop_stops_ticking(tmp_path):
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
-def test_cpu_pins_the_loop_thread_only():
+def test_cpu_reserves_its_cpu_for_the_loop_thread(tmp_path):
+    """``--cpu N``: the loop thread runs on N alone, and nothing else of the daemon may run there:
+    not Zenoh's threads, not the Python helpers, not the log worker's process."""
     cpu = max(os.sched_getaffinity(0))
+    rest = ",".join(str(c) for c in sorted(os.sched_getaffinity(0) - {cpu}))
     p = subprocess.Popen(
-        [*CLI, "run", "--no-realtime", "--cpu", str(cpu), "--listen", "tcp/127.0.0.1:0"],
+        [
+            *CLI,
+            "run",
+            "--no-realtime",
+            "--cpu",
+            str(cpu),
+            "--listen",
+            "tcp/127.0.0.1:0",
+            "--log",
+            str(tmp_path / "r.mcap"),
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
     )
     try:
         seen = _wait_for_line(p.stderr, "ready")
-        assert any(f"loop pinned to CPU {cpu}" in line for line in seen), "".join(seen)
+        assert any(f"loop pinned to CPU {cpu}, " in line and f"on CPU {rest}" in line for line in seen), "".join(seen)
 
-        def allowed(tid: int) -> str:
-            status = Path(f"/proc/{p.pid}/task/{tid}/status").read_text()
-            return next(line.split(":", 1)[1].strip() for line in status.splitlines() if "Cpus_allowed_list" in line)
+        def allowed(pid: int, tid: int) -> set[int]:
+            status = Path(f"/proc/{pid}/task/{tid}/status").read_text()
+            cpus = next(line.split(":", 1)[1].strip() for line in status.splitlines() if "Cpus_allowed_list" in line)
+            return {c for part in cpus.split(",") for c in _cpu_range(part)}
 
-        assert allowed(p.pid) == str(cpu)  # the main thread runs the loop
-        others = {allowed(int(t)) for t in os.listdir(f"/proc/{p.pid}/task") if int(t) != p.pid}
-        assert any(a != str(cpu) for a in others)  # Zenoh's and the helpers' threads are not pinned
+        assert allowed(p.pid, p.pid) == {cpu}  # the main thread runs the loop
+        helpers = [int(t) for t in os.listdir(f"/proc/{p.pid}/task") if int(t) != p.pid]
+        pgrep = subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True)
+        workers = [int(pid) for pid in pgrep.stdout.split()]
+        assert len(helpers) >= 4 and workers  # Zenoh's runtime and intakes, the recorder; its worker
+        for tid in helpers:
+            assert cpu not in allowed(p.pid, tid), tid
+        for child in workers:
+            for tid in os.listdir(f"/proc/{child}/task"):
+                assert cpu not in allowed(child, int(tid)), (child, tid)
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=60)
     finally:
         p.kill()
     assert p.returncode == 0
+
+
+def _cpu_range(part: str) -> range:
+    lo, _, hi = part.partition("-")
+    return range(int(lo), int(hi or lo) + 1)

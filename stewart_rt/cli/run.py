@@ -233,6 +233,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers import DriverError
     from stewart_rt.cli.warmup import compile_kernels
     from stewart_rt.core.gains import GainsError
+    from stewart_rt.rt.loop import reserve_cpu_for_loop
     from stewart_rt.service.daemon import Daemon, install_signal_handlers
     from stewart_rt.service.notify import Heartbeat, notify
     from stewart_rt.service.state import DaemonState, check_transition
@@ -273,14 +274,12 @@ def run(args: argparse.Namespace) -> int:
             except (ValueError, OSError) as exc:
                 raise CliError(f"log: {exc}") from None
         install_signal_handlers(daemon)
-        if cfg.loop.cpu is not None:
-            # pid 0 is the calling thread only: the helper threads started above keep their CPUs.
-            os.sched_setaffinity(0, {cfg.loop.cpu})
+        pinned = ""
 
         def ready() -> None:
             print(
                 f"stewart-rt: ready: {daemon.state.value} after {time.monotonic() - t_start:.1f} s"
-                + (f", loop pinned to CPU {cfg.loop.cpu}" if cfg.loop.cpu is not None else ""),
+                + (f", {pinned}" if pinned else ""),
                 file=sys.stderr,
                 flush=True,
             )
@@ -290,6 +289,9 @@ def run(args: argparse.Namespace) -> int:
             lambda: daemon.state.value,
             on_ready=ready,
         ).start()
+        if cfg.loop.cpu is not None:
+            # After every helper has started: a thread inherits the CPUs of the thread that starts it.
+            pinned = reserve_cpu_for_loop(cfg.loop.cpu)
         daemon.run(duration_s=args.duration)
     except DriverError as exc:
         raise CliError(f"driver: {exc}") from None

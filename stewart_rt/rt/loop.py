@@ -69,6 +69,59 @@ def promote_other_threads(priority: int = 1) -> int:
     return done
 
 
+def _thread_ids(pid: int) -> list[int]:
+    try:
+        return [int(tid) for tid in os.listdir(f"/proc/{pid}/task")]
+    except OSError:  # gone, or no /proc
+        return []
+
+
+def _child_pids(parent: int) -> list[int]:
+    """Direct children of ``parent``, from /proc/<pid>/stat (kernels without the ``children`` file)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        # the fields after the command name, which may hold spaces and parentheses
+        fields = stat[stat.rfind(b")") + 2 :].split()
+        if len(fields) > 1 and int(fields[1]) == parent:
+            found.append(int(entry))
+    return found
+
+
+def reserve_cpu_for_loop(cpu: int) -> str:
+    """Pin the calling thread (the loop) to ``cpu`` and move everything else of the daemon off it:
+    this process's other threads (Python helpers, Zenoh's runtime) and its children's (the log
+    and Rerun workers). Returns a sentence saying what moved.
+
+    Why: on a shared core, whatever runs while the loop sleeps evicts the loop's caches, and a
+    tick after that costs several times a warm one (docs/performance.md, "Cold caches"). Threads
+    created later inherit their creator's CPUs: a helper started from the loop thread shares its
+    CPU, so the daemon reserves after its helpers start. With no other CPU allowed the others stay
+    where they are.
+    """
+    allowed = os.sched_getaffinity(0)
+    others = allowed - {cpu}
+    me = threading.get_native_id()
+    moved = 0
+    if others:
+        tids = [t for t in _thread_ids(os.getpid()) if t != me]
+        for child in _child_pids(os.getpid()):
+            tids += _thread_ids(child)
+        for tid in tids:
+            with contextlib.suppress(OSError):  # a thread that ended meanwhile
+                os.sched_setaffinity(tid, others)
+                moved += 1
+    os.sched_setaffinity(0, {cpu})
+    where = ", ".join(map(str, sorted(others)))
+    return f"loop pinned to CPU {cpu}, {moved} other threads on CPU {where}" if others else f"loop pinned to CPU {cpu}"
+
+
 def drop_realtime() -> None:
     """Return the calling thread to SCHED_OTHER (used by helper threads and at shutdown)."""
     with contextlib.suppress(PermissionError, OSError, AttributeError):
