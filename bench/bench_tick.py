@@ -6,9 +6,12 @@ In one process, on the daemon's own objects (sim backend, rotary preset, PB-SISM
 * compiled: ``ControlStep.update_pose``, one compiled call (what the tick runs now);
 * kernels: the three kernels alone, each called from Python (reference, control law, pulses),
   and their sum: the floor the update phase is compared with;
+* at cadence: the compiled update, and the three kernels in sequence, each call after 0.7 ms
+  asleep, as the loop calls them at 1 kHz (on this VM a call after a sleep costs several times a
+  back-to-back one: the floor the daemon's own tail is compared with);
 * daemon: a real-time run of the daemon at 1 kHz (SCHED_OTHER), its ``control_p50_us`` and
   ``control_p99_us`` (the tick without driver I/O: commands, motion shaping, pose estimate,
-  update, telemetry row).
+  update, telemetry row), and their ratios to the kernels at cadence.
 
 Inputs follow the Fig. 2.12 motion with a measured position 0.1 mrad off. The machine is shared:
 compare the ratios, measured in the same run.
@@ -104,6 +107,11 @@ def main() -> int:
     def kernel_pulses():
         pulses_kernel(q_meas, *calibration, pulses, clamped)
 
+    def kernels_in_sequence():
+        kernel_reference()
+        kernel_control()
+        kernel_pulses()
+
     kernel_reference()
     results = {}
     for name, fn in (
@@ -127,6 +135,15 @@ def main() -> int:
         print(row(n, results[n]))
     ratio = results["compiled"]["median_us"] / ks["median_us"]
     print(f"compiled update / kernels' sum: ×{ratio:.2f} (median)")
+    # At the daemon's cadence: each call after sleeping most of a 1 kHz period, as the loop's
+    # update runs. On this VM that alone costs several times a back-to-back call (cold caches).
+    cadence_gap_s = 0.7 / RATE
+    cadence_calls = max(1000, args.calls // 10)
+    for name, fn in (("compiled_at_cadence", compiled_path), ("kernels_at_cadence", kernels_in_sequence)):
+        results[name] = summary(time_calls(fn, cadence_calls, warmup=100, gap_s=cadence_gap_s))
+    print(f"at the loop's cadence ({cadence_gap_s * 1e3:.1f} ms asleep before each of {cadence_calls} calls):")
+    print(row("update, compiled, at cadence", results["compiled_at_cadence"]))
+    print(row("the three kernels, at cadence", results["kernels_at_cadence"]))
     s = Daemon(cfg).run(duration_s=args.seconds)
     results["daemon"] = {
         "ticks": s.ticks,
@@ -137,11 +154,21 @@ def main() -> int:
         "compute_p99_us": s.compute_p99_us,
     }
     results["compiled_over_kernels_sum"] = ratio
+    at_cadence = results["kernels_at_cadence"]
+    results["daemon_control_over_kernels_at_cadence"] = {
+        "median": s.control_p50_us / at_cadence["median_us"],
+        "p99": s.control_p99_us / at_cadence["p99_us"],
+    }
     print(
         f"daemon at {RATE:g} Hz for {args.seconds:g} s: "
         f"control p50 {s.control_p50_us:.1f} p99 {s.control_p99_us:.1f} µs "
         f"(compute with the simulated plant p50 {s.compute_p50_us:.1f} p99 {s.compute_p99_us:.1f} µs; "
         f"{s.missed_deadlines} missed of {s.ticks + s.missed_deadlines})"
+    )
+    print(
+        "daemon control / the three kernels at cadence: "
+        f"×{results['daemon_control_over_kernels_at_cadence']['median']:.2f} (median), "
+        f"×{results['daemon_control_over_kernels_at_cadence']['p99']:.2f} (p99)"
     )
     if args.json:
         print(json.dumps(results, indent=2))
