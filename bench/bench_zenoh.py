@@ -10,13 +10,17 @@
    same process): messages per second a subscriber process receives, the bus thread's cost per
    message and per tick budget, and the loop's compute/lateness with and without it.
 
-Run: ``python bench/bench_zenoh.py [--quick]``. Figures are printed, never asserted.
+``--cpu N`` reserves CPU N for the loop in section 2, as ``stewart-rt run --cpu N`` does; the
+publisher process then starts off that CPU too, as a sender on another host is.
+
+Run: ``python bench/bench_zenoh.py [--quick] [--cpu N]``. Figures are printed, never asserted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -183,7 +187,9 @@ def phase_floor(delivery_us: np.ndarray, period_us: float, n: int = 200_000) -> 
     return rng.choice(delivery_us, n) + rng.uniform(0.0, period_us, n)
 
 
-def bench_put_to_pulse(count: int, rate_hz: float, deliveries: dict[str, np.ndarray] | None = None) -> None:
+def bench_put_to_pulse(
+    count: int, rate_hz: float, deliveries: dict[str, np.ndarray] | None = None, loop_cpu: int | None = None
+) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     daemon = make_daemon(rate_hz, endpoint)
     reader = daemon.ring.reader()
@@ -206,7 +212,17 @@ def bench_put_to_pulse(count: int, rate_hz: float, deliveries: dict[str, np.ndar
     collector = threading.Thread(target=collect, daemon=True)
     collector.start()
     daemon.start_threads(bus=True)
-    runner = threading.Thread(target=daemon.run, daemon=True)
+
+    def run_loop() -> None:
+        if loop_cpu is not None:  # as `run --cpu` does, once the helpers have started
+            from stewart_rt.rt.loop import reserve_cpu_for_loop
+
+            # This moves the bench's other threads too, so the publisher process started next runs
+            # off the loop's CPU, as a sender on another host does.
+            print(f"   {reserve_cpu_for_loop(loop_cpu)}")
+        daemon.run()
+
+    runner = threading.Thread(target=run_loop, daemon=True)
     runner.start()
     from stewart_rt.service.state import DaemonState
 
@@ -299,10 +315,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     ap.add_argument("--rate", type=float, default=1000.0, help="daemon loop rate (default 1000 Hz)")
+    ap.add_argument("--cpu", type=int, metavar="N", help="section 2: reserve CPU N for the loop, as `run --cpu N`")
     args = ap.parse_args()
     n = 200 if args.quick else 1000
     deliveries = bench_put_to_ports(n)
-    bench_put_to_pulse(100 if args.quick else 300, args.rate, deliveries)
+    cpus = os.sched_getaffinity(0)
+    bench_put_to_pulse(100 if args.quick else 300, args.rate, deliveries, loop_cpu=args.cpu)
+    os.sched_setaffinity(0, cpus)  # the reservation moved this thread too (and the publisher it started)
     bench_telemetry(3.0 if args.quick else 10.0, args.rate)
 
 
