@@ -135,6 +135,7 @@ def test_the_daemon_starts_and_runs_inside_the_units_sandbox():
                     "--log",
                     "/var/log/stewart-rt/run.mcap",
                     "--json",
+                    *(["--cpu", str(max(os.sched_getaffinity(0)))] if len(os.sched_getaffinity(0)) > 1 else []),
                 ],
             ],
         )
@@ -148,6 +149,8 @@ def test_the_daemon_starts_and_runs_inside_the_units_sandbox():
         assert r.returncode == 0, r.stderr[-3000:]
         assert "no locator" not in r.stderr and "Traceback" not in r.stderr
         assert "kernels compiled and cached" in r.stderr and "ready: running" in r.stderr
+        if len(os.sched_getaffinity(0)) > 1:  # the unit's --cpu: the loop's CPU reserved inside the sandbox too
+            assert "other threads on CPU" in r.stderr, r.stderr[-2000:]
         summary = json.loads(r.stdout.strip().splitlines()[-1])
         assert summary["state"] == "stopped" and summary["ticks"] > 500
         assert any((base / "cache" / "numba").rglob("*.nbi"))  # the cache went where the unit says
