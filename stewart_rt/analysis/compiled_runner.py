@@ -256,7 +256,9 @@ def prepare_case(
     )
 
 
-@njit(cache=True, nogil=True)
+# Inlined into the loop at numba's IR level: as a call, its 13 arguments (arrays passed as their
+# fields, each with a reference count) cost 0.15-0.3 us a tick, a tenth of the plant step.
+@njit(cache=True, nogil=True, inline="always")
 def _step_plant(
     io, t, h, n_sub, params, params_payload, payload_time, payload, plant_mode, out, info, buffers, result
 ):  # pragma: no cover - compiled
