@@ -79,7 +79,11 @@ def _thread_ids(pid: int) -> list[int]:
 def _child_pids(parent: int) -> list[int]:
     """Direct children of ``parent``, from /proc/<pid>/stat (kernels without the ``children`` file)."""
     found = []
-    for entry in os.listdir("/proc"):
+    try:
+        entries = os.listdir("/proc")
+    except OSError:  # no /proc
+        return found
+    for entry in entries:
         if not entry.isdigit():
             continue
         try:
