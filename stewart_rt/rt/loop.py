@@ -78,7 +78,7 @@ def _thread_ids(pid: int) -> list[int]:
 
 def _child_pids(parent: int) -> list[int]:
     """Direct children of ``parent``, from /proc/<pid>/stat (kernels without the ``children`` file)."""
-    found = []
+    found: list[int] = []
     try:
         entries = os.listdir("/proc")
     except OSError:  # no /proc
