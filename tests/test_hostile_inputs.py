@@ -409,7 +409,9 @@ def test_a_flood_of_bad_setpoints_over_the_bus_leaves_faults_and_estops_in_the_l
     # Zenoh's ring of 64 kept the newest while the intake worked; older ones went unread, uncounted,
     # and of those it read, the intake checked only the newest waiting each time.
     assert 64 <= bus.counters.setpoints_received <= 5000 and bus.counters.inputs_superseded > 0
-    assert bus.intake_flood_windows > 0  # and took the flood share after windows of over 50 arrivals
+    # Not asserted: that the intake took its flood share. Whether over 50 arrive inside one 10 ms
+    # window depends on how fast this machine sends (under CI load once, none did); the share
+    # itself is tested in test_bus.py's CpuBudget test.
     assert d.daemon.counters.setpoints_accepted == 0
 
 
