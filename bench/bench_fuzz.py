@@ -19,11 +19,17 @@ flood's MCAP log (the supervisor's own rule: ``v_k = Δp/dt_k``, ``a_k = 2 Δv /
 on the rows' ``period_us``; the ticks around an e-stop engage are left out, since a hold e-stop
 stops the reference at once by design).
 
+With ``--canary``, a process wakes every millisecond on the loop's CPU at SCHED_FIFO 90, above the loop, and
+records when it woke over 1 ms late: nothing in the guest below it can delay it, so those are the
+machine's stalls (the hypervisor taking the vCPU). The windows' misses that fall inside one are
+reported apart, and the ratio is given with and without them. The canary's own wake-ups run on the
+loop's CPU too, so it is off by default.
+
 ``--cpu N`` pins the daemon's loop as the shipped unit does (the daemon then keeps CPU N for the
 loop alone); ``--sender-cpu M`` keeps this process, the sender, on CPU M, as an attacker on another
 host is (its packets' work lands on the CPU that takes the NIC's interrupts, not the loop's).
 
-Run: ``python bench/bench_fuzz.py [--messages N] [--quick] [--cpu N] [--sender-cpu M]``. Figures are
+Run: ``python bench/bench_fuzz.py [--messages N] [--quick] [--cpu N] [--sender-cpu M] [--canary]``. Figures are
 printed, never asserted.
 """
 
@@ -70,6 +76,52 @@ ALL_CPUS = frozenset(os.sched_getaffinity(0))
 
 def _on_all_cpus() -> None:  # in the daemon's child before exec: it must not inherit the sender's CPU
     os.sched_setaffinity(0, ALL_CPUS)
+
+
+# A process that does nothing but wake every millisecond on one CPU, at FIFO 90 (above the loop's
+# 80), and records when it woke more than STALL_S late. Nothing in the guest below FIFO 90 can
+# delay it, so its stalls are the machine's (the hypervisor taking the vCPU): a miss of the loop
+# inside one of them is not the flood's doing.
+CANARY = r"""
+import json, os, signal, sys, time
+cpu, period_s, stall_s, out = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
+os.sched_setaffinity(0, {cpu})
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
+    policy = "SCHED_FIFO 90"
+except OSError:
+    policy = "SCHED_OTHER"
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+period, stall = int(period_s * 1e9), int(stall_s * 1e9)
+offset = time.time_ns() - time.monotonic_ns()
+stalls = []
+due = time.monotonic_ns()
+while not stop:
+    due += period
+    ahead = due - time.monotonic_ns()
+    if ahead > 0:
+        time.sleep(ahead / 1e9)
+    woke = time.monotonic_ns()
+    if woke - due > stall:
+        stalls.append((offset + due, offset + woke))
+        due = woke
+with open(out, "w") as f:
+    json.dump({"policy": policy, "stalls": stalls}, f)
+"""
+CANARY_PERIOD_S = 0.001
+CANARY_STALL_S = 0.001  # half a 500 Hz tick: long enough to make the loop late
+
+
+def start_canary(cpu: int, out: Path) -> subprocess.Popen:
+    args = [sys.executable, "-c", CANARY, str(cpu), str(CANARY_PERIOD_S), str(CANARY_STALL_S), str(out)]
+    return subprocess.Popen(args, preexec_fn=_on_all_cpus if SENDER_CPU is not None else None)
+
+
+def stop_canary(proc: subprocess.Popen, out: Path) -> dict:
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=10)
+    return json.loads(out.read_text())
 
 
 def start_daemon(endpoint: str, log: Path, duration_s: float | None = None) -> subprocess.Popen:
@@ -289,10 +341,14 @@ def stall_probes(session, per_kind: int = 100, spacing_s: float = 0.01) -> list[
     return windows
 
 
-def window_stats(path: Path, windows: list[tuple[str, int, int]]) -> dict[str, dict]:
+def window_stats(
+    path: Path, windows: list[tuple[str, int, int]], machine_stalls: list[tuple[int, int]] = ()
+) -> dict[str, dict]:
     """Per label, pooled over its windows (label, wall ns from, to): the loop's ticks there, their
     compute and lateness, and the deadlines missed inside them, from the rows' running count (a
-    miss is charged to the window of the next row), also window by window as (ticks, missed)."""
+    miss is charged to the window of the next row), also window by window as (ticks, missed).
+    ``machine_stalls`` (wall ns from, to; the canary's) split the misses: those between two rows
+    whose interval overlaps a stall are the machine's (``missed_in_machine_stalls``)."""
     from stewart_rt.analysis.replay import rows_from_log
     from stewart_rt.edges.mcap_reader import find_segments, read_log
     from stewart_rt.msgs.rows import ROW_INT_INDEX, ROW_SLICES
@@ -306,14 +362,21 @@ def window_stats(path: Path, windows: list[tuple[str, int, int]]) -> dict[str, d
         idx = np.flatnonzero((stamp >= t0) & (stamp <= t1))
         if len(idx) >= 2:
             selections.setdefault(label, []).append(idx)
+    stalled = np.zeros(len(stamp), dtype=bool)  # row j: the interval (stamp[j-1], stamp[j]] met a stall
+    for a, b in machine_stalls:
+        stalled[1:] |= (stamp[1:] >= a) & (stamp[:-1] <= b)
+    step = np.r_[0, np.diff(missed)]
     out = {}
     for label, parts in selections.items():
         sel = np.concatenate(parts)
         per_window = [[len(idx) - 1, int(missed[idx[-1]] - missed[idx[0]])] for idx in parts]
+        by_machine = [int(step[idx[1:]][stalled[idx[1:]]].sum()) for idx in parts]
         out[label] = {
             "ticks": sum(t for t, _ in per_window),
             "missed_deadlines": sum(m for _, m in per_window),
+            "missed_in_machine_stalls": sum(by_machine),
             "per_window": per_window,
+            "per_window_in_machine_stalls": by_machine,
             "compute_p50_us": float(np.median(comp[sel])),
             "compute_p99_us": float(np.percentile(comp[sel], 99)),
             "compute_max_us": float(comp[sel].max()),
@@ -417,6 +480,11 @@ def main() -> None:
         help="keep this process, the sender, on CPU N (an attacker on another host: its packets' work "
         "lands where the NIC's interrupts do, not on the loop's CPU)",
     )
+    ap.add_argument(
+        "--canary",
+        action="store_true",
+        help="run the machine-stall canary on the loop's CPU (it wakes there every ms, above the loop)",
+    )
     args = ap.parse_args()
     if args.quick:
         args.messages, args.quiet_s, args.estop_every = 20_000, 5.0, 2_000
@@ -433,6 +501,10 @@ def main() -> None:
     assert MAX_INPUT_PAYLOAD_BYTES == MAX
     safety = load_config(None).safety  # the daemon runs on the defaults too
     work = Path(tempfile.mkdtemp(prefix="stewart-fuzz-"))
+
+    # The canary runs through both daemons, on the loop's CPU (CPU 0 when the loop is not pinned).
+    canary_out = work / "canary.json"
+    canary = start_canary(LOOP_CPU if LOOP_CPU is not None else 0, canary_out) if args.canary else None
 
     # 1. the quiet run
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -484,8 +556,9 @@ def main() -> None:
     status = query_status(session)
     session.close()
     result = stop(proc)
+    canary_seen = stop_canary(canary, canary_out) if canary is not None else {"policy": "off", "stalls": []}
     log = check_log(work / "flood.mcap", safety)
-    by_label = window_stats(work / "flood.mcap", windows + windows_ab)
+    by_label = window_stats(work / "flood.mcap", windows + windows_ab, canary_seen["stalls"])
     alternating = {k: by_label.pop(k) for k in ("quiet", "flood") if k in by_label}
     stalls = by_label
 
@@ -539,6 +612,19 @@ def main() -> None:
     figures["alternating"] = alternating
     aq, af = (alternating.get(k, {}).get("missed_per_10k_ticks", 0.0) for k in ("quiet", "flood"))
     figures["alternating_missed_deadline_ratio"] = af / aq if aq else float("inf") if af else float("nan")
+    # the same without the misses inside the canary's stalls: what the flood itself cost
+    own = {
+        k: 1e4 * (w["missed_deadlines"] - w["missed_in_machine_stalls"]) / max(1, w["ticks"])
+        for k, w in alternating.items()
+    }
+    oq, of = own.get("quiet", 0.0), own.get("flood", 0.0)
+    figures["canary"] = {
+        "policy": canary_seen["policy"],
+        "stalls": len(canary_seen["stalls"]),
+        "longest_ms": max(((b - a) / 1e6 for a, b in canary_seen["stalls"]), default=0.0),
+    }
+    figures["alternating_outside_machine_stalls"] = {"quiet_per_10k": oq, "flood_per_10k": of}
+    figures["alternating_outside_machine_stalls_ratio"] = of / oq if oq else float("inf") if of else float("nan")
     print(json.dumps(figures, indent=2, default=float))
     print(
         f"\n{sent['total']:,} hostile messages in {flood_s:.1f} s ({figures['messages_per_s']:,.0f}/s); "
@@ -556,12 +642,24 @@ def main() -> None:
         f"(max ratios {log['max_speed_ratio']:.3f}, {log['max_accel_ratio']:.3f})"
     )
     aw = {k: alternating.get(k, {"ticks": 0, "missed_deadlines": 0}) for k in ("quiet", "flood")}
+    canary_line = (
+        f"\n  the canary ({figures['canary']['policy']} on the loop's CPU) saw "
+        f"{figures['canary']['stalls']} machine stalls over {CANARY_STALL_S * 1e3:g} ms "
+        f"(longest {figures['canary']['longest_ms']:.1f} ms); misses inside them, "
+        f"per window: quiet {aw['quiet'].get('per_window_in_machine_stalls')}, "
+        f"flood {aw['flood'].get('per_window_in_machine_stalls')}\n"
+        f"  outside the machine's stalls: quiet {oq:.2f}, flood {of:.2f} per 10^4 ticks: "
+        f"×{figures['alternating_outside_machine_stalls_ratio']:.2f}"
+        if canary is not None
+        else ""
+    )
     print(
         f"one daemon, {args.rounds} flood windows of {args.messages:,} messages between quiet windows as long: "
         f"quiet {aw['quiet']['missed_deadlines']} missed in {aw['quiet']['ticks']} ticks ({aq:.2f} per 10^4), "
         f"flood {aw['flood']['missed_deadlines']} in {aw['flood']['ticks']} ({af:.2f} per 10^4): "
         f"×{figures['alternating_missed_deadline_ratio']:.2f}\n"
         f"  per window (ticks, missed): quiet {aw['quiet'].get('per_window')}, flood {aw['flood'].get('per_window')}"
+        + canary_line
     )
     print("\nper input kind, one at a time at 100/s (the loop's ticks meanwhile):")
     for kind, st in stalls.items():
