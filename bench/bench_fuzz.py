@@ -341,6 +341,11 @@ def stall_probes(session, per_kind: int = 100, spacing_s: float = 0.01) -> list[
     return windows
 
 
+def rate_ratio(flood: float, quiet: float) -> float:
+    """flood / quiet: inf over a quiet rate of 0, nan for 0 over 0."""
+    return flood / quiet if quiet else float("inf") if flood else float("nan")
+
+
 def window_stats(
     path: Path, windows: list[tuple[str, int, int]], machine_stalls: list[tuple[int, int]] = ()
 ) -> dict[str, dict]:
@@ -605,13 +610,12 @@ def main() -> None:
         },
     }
     q, f = figures["quiet"], figures["flood"]
-    ratio = f["missed_per_10k_ticks"] / q["missed_per_10k_ticks"] if q["missed_per_10k_ticks"] else float("inf")
-    figures["missed_deadline_ratio"] = ratio
+    figures["missed_deadline_ratio"] = rate_ratio(f["missed_per_10k_ticks"], q["missed_per_10k_ticks"])
     for window in alternating.values():
         window["missed_per_10k_ticks"] = per10k(window)
     figures["alternating"] = alternating
     aq, af = (alternating.get(k, {}).get("missed_per_10k_ticks", 0.0) for k in ("quiet", "flood"))
-    figures["alternating_missed_deadline_ratio"] = af / aq if aq else float("inf") if af else float("nan")
+    figures["alternating_missed_deadline_ratio"] = rate_ratio(af, aq)
     # the same without the misses inside the canary's stalls: what the flood itself cost
     own = {
         k: 1e4 * (w["missed_deadlines"] - w["missed_in_machine_stalls"]) / max(1, w["ticks"])
@@ -624,7 +628,7 @@ def main() -> None:
         "longest_ms": max(((b - a) / 1e6 for a, b in canary_seen["stalls"]), default=0.0),
     }
     figures["alternating_outside_machine_stalls"] = {"quiet_per_10k": oq, "flood_per_10k": of}
-    figures["alternating_outside_machine_stalls_ratio"] = of / oq if oq else float("inf") if of else float("nan")
+    figures["alternating_outside_machine_stalls_ratio"] = rate_ratio(of, oq)
     print(json.dumps(figures, indent=2, default=float))
     print(
         f"\n{sent['total']:,} hostile messages in {flood_s:.1f} s ({figures['messages_per_s']:,.0f}/s); "

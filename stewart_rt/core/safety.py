@@ -103,9 +103,9 @@ class SetpointValidator:
                 if v.outside_axes >> i & 1
             ]
             raise Rejection("out_of_envelope", "out of envelope: " + "; ".join(parts))
-        reasons = self._reachability.reasons_of(v)
-        near_singular_only = all("condition number" in r for r in reasons)
-        raise Rejection("near_singular" if near_singular_only else "unreachable", "; ".join(reasons))
+        solved = not (v.no_solution_legs or v.outside_limits_legs or v.outside_stroke_legs)
+        reason = "; ".join(self._reachability.reasons_of(v))
+        raise Rejection("near_singular" if solved else "unreachable", reason)  # solved: only the conditioning failed
 
     def check(self, setpoint: SetpointFields, now_ns: int) -> np.ndarray:
         """Validate a decoded setpoint; returns the target pose or raises :class:`Rejection`.
