@@ -258,6 +258,7 @@ def _evaluate(
 
     r_m = params[P_ARM]
     S = params[P_ROD]
+    sine, sine_omega, sine_phase = 0.0, math.nan, math.nan  # the last leg's disturbance wave
     for i in range(6):
         a0, a1, a2 = params[_ANCHORS + 3 * i + 0], params[_ANCHORS + 3 * i + 1], params[_ANCHORS + 3 * i + 2]
         rp0 = r00 * a0 + r01 * a1 + r02 * a2
@@ -277,7 +278,10 @@ def _evaluate(
         d2 = pz + rp2 - params[_BASE + 3 * i + 2]
         dist_i = params[_DIST + i]
         if params[_DIST + 6 + i] != 0.0:
-            dist_i += params[_DIST + 6 + i] * math.sin(params[_DIST + 12 + i] * t + params[_DIST + 18 + i])
+            omega, phase = params[_DIST + 12 + i], params[_DIST + 18 + i]
+            if omega != sine_omega or phase != sine_phase:  # legs that share a wave share its sine
+                sine, sine_omega, sine_phase = math.sin(omega * t + phase), omega, phase
+            dist_i += params[_DIST + 6 + i] * sine
         if not rotary:
             length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if length < params[P_LMIN]:

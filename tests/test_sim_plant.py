@@ -251,6 +251,23 @@ def test_compiled_evaluation_agrees_with_the_numpy_reference_on_random_states(th
         np.testing.assert_allclose(out[3], ref.q_ddot, rtol=1e-11, atol=1e-11)
 
 
+def test_each_leg_keeps_its_own_disturbance_wave_in_the_compiled_evaluation(thesis):
+    # Legs that share a wave share one sine in the kernel; legs with their own ω or φ must not.
+    plant = Plant(thesis)
+    y = model_np.state_from_pose(thesis, np.array([0.01, 0.0, -0.02, 0.02, 0.0, 0.05]), np.zeros(6))
+    offset, amp = np.full(6, 50.0), np.array([0.0, 300.0, 300.0, 300.0, 200.0, 200.0])
+    omega, phase = np.array([0.0, 20.0, 20.0, 7.0, 7.0, 7.0]), np.array([0.0, 0.3, 0.3, 0.3, 0.3, 1.1])
+    t = 0.137
+    outs = []
+    for waves in ((offset, amp, omega, phase), (offset + amp * np.sin(omega * t + phase), 0 * amp, omega, phase)):
+        params = plant._params.copy()
+        kernel.views(params, kernel.PARAM_LAYOUT)["dist"][:] = np.stack(waves)
+        out = [np.zeros(13), np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(2, dtype=np.int64)]
+        assert kernel.evaluate(y, t, params, model_np.MODE_EFFORT, np.zeros(6), np.zeros(6), *out) == kernel.STATUS_OK
+        outs.append(out[0])
+    np.testing.assert_allclose(outs[0], outs[1], rtol=1e-12, atol=1e-12)  # waves at t = the constants they give
+
+
 def test_same_seed_same_run_different_seed_different_noise(thesis):
     sensors = SensorConfig(position_noise_std=1e-5, position_resolution=1e-6)
     efforts = np.random.default_rng(0).normal(0.0, 100.0, (50, 6))
