@@ -71,6 +71,7 @@ RX_LIMIT: int | None = None  # --rx-limit: Zenoh's own transport limit on receiv
 LOOP_CPU: int | None = None  # --cpu: pin the daemon's loop thread, as the shipped unit does
 PRELOAD: str | None = None  # --preload: a shared library (an allocator) LD_PRELOADed into the daemon
 SENDER_CPU: int | None = None  # --sender-cpu: this process (the attacker) on one CPU, the daemon on all
+SPIN = False  # --spin: the daemon's loop stays awake between ticks ([loop] wait = "spin")
 ALL_CPUS = frozenset(os.sched_getaffinity(0))
 
 
@@ -127,7 +128,7 @@ def stop_canary(proc: subprocess.Popen, out: Path) -> dict:
 def start_daemon(endpoint: str, log: Path, duration_s: float | None = None) -> subprocess.Popen:
     args = [*CLI, "run", "--name", NAME, "--listen", endpoint, "--log", str(log), "--json"]
     if LOOP_CPU is not None:
-        args += ["--cpu", str(LOOP_CPU)]
+        args += ["--cpu", str(LOOP_CPU)] + (["--spin"] if SPIN else [])
     if RX_LIMIT is not None:
         conf = log.with_suffix(".json5")
         conf.write_text(
@@ -477,6 +478,7 @@ def main() -> None:
         help="give the daemon a Zenoh config with transport.link.rx.max_message_size = BYTES",
     )
     ap.add_argument("--cpu", type=int, metavar="N", help="pin the daemon's loop to CPU N (the unit's --cpu 1)")
+    ap.add_argument("--spin", action="store_true", help="with --cpu: the daemon's loop stays awake between ticks")
     ap.add_argument("--preload", metavar="LIB", help="LD_PRELOAD this library into the daemon (e.g. jemalloc)")
     ap.add_argument(
         "--sender-cpu",
@@ -494,8 +496,11 @@ def main() -> None:
     if args.quick:
         args.messages, args.quiet_s, args.estop_every = 20_000, 5.0, 2_000
 
-    global RX_LIMIT, LOOP_CPU, PRELOAD, SENDER_CPU
+    global RX_LIMIT, LOOP_CPU, PRELOAD, SENDER_CPU, SPIN
     RX_LIMIT, LOOP_CPU, PRELOAD, SENDER_CPU = args.rx_limit, args.cpu, args.preload, args.sender_cpu
+    SPIN = args.spin
+    if SPIN and LOOP_CPU is None:
+        ap.error("--spin needs --cpu")
     if SENDER_CPU is not None:  # before any thread starts: they inherit it
         os.sched_setaffinity(0, {SENDER_CPU})
     sys.path.insert(0, str(ROOT))

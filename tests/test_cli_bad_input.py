@@ -40,6 +40,7 @@ def one_line_error(capsys, argv: list[str], needle: str, code: int = 2) -> str:
         (["run", "--rate", "1e6", "--duration", "2", "--no-bus"], "at most 2000 Hz"),
         (["run", "--rate", "nan", "--no-bus"], "--rate"),
         (["run", "--cpu", "4096", "--no-bus"], "loop.cpu: CPU 4096 is not available"),
+        (["run", "--spin", "--no-bus"], 'loop.wait: "spin" needs loop.cpu'),
         (["simulate", "--scenario", "thesis-nominal", "--rate", "1e9"], "at most 100000 Hz"),
         (["simulate", "--scenario", "thesis-nominal", "--rate", "50000", "--duration", "1000"], "ticks, more than"),
     ],

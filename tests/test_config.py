@@ -77,6 +77,16 @@ def test_defaults_and_cli_overrides():
         with_overrides(cfg, loop={"rate_hz": 0.0})
 
 
+def test_a_loop_that_stays_awake_needs_a_cpu_of_its_own():
+    cfg = load_config(None)
+    with pytest.raises(ConfigError, match=r'loop\.wait: "spin" needs loop\.cpu'):
+        with_overrides(cfg, loop={"wait": "spin"})
+    with pytest.raises(ConfigError, match=r"loop\.wait: must be one of sleep, spin"):
+        with_overrides(cfg, loop={"wait": "doze", "cpu": 1})
+    assert with_overrides(cfg, loop={"wait": "spin", "cpu": 1}).loop.wait == "spin"
+    assert cfg.loop.wait == "sleep"
+
+
 def test_closed_loop_on_an_rc_servo_board_is_held_to_the_frame_its_gains_were_verified_at():
     from stewart_rt.cli.common import CliError
     from stewart_rt.cli.run import check_gains

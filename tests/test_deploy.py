@@ -301,6 +301,22 @@ def test_the_heartbeat_stops_feeding_when_the_loop_stops_ticking(tmp_path):
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_spin_keeps_the_reserved_cpu_awake_and_says_so():
+    """``--cpu N --spin`` runs the daemon awake between ticks ([loop] wait = "spin"), parks and exits 0.
+    How it waits is checked in tests/test_loop.py; here, that the CLI wires it and the ready line says it."""
+    cpu = max(os.sched_getaffinity(0))
+    done = subprocess.run(
+        [*CLI, "run", "--no-realtime", "--no-bus", "--cpu", str(cpu), "--spin", "--duration", "2", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    ready = [line for line in done.stderr.splitlines() if "ready:" in line]
+    assert ready and ready[0].endswith("awake between ticks"), done.stderr
+    assert json.loads(done.stdout)["ticks"] > 0
+
+
 def test_cpu_reserves_its_cpu_for_the_loop_thread(tmp_path):
     """``--cpu N``: the loop thread runs on N alone, and nothing else of the daemon may run there:
     not Zenoh's threads, not the Python helpers, not the log worker's process."""

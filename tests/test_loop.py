@@ -5,10 +5,14 @@ change what they see; one test runs on the wall clock to check the real waiting 
 """
 
 import itertools
+import os
 import sys
 import threading
 
-from stewart_rt.rt.clock import SimulatedClock, WallClock
+import pytest
+
+from stewart_rt.rt import clock as clock_module
+from stewart_rt.rt.clock import AWAKE_REST_SHARE, SimulatedClock, WallClock
 from stewart_rt.rt.loop import FixedRateLoop, TimingWindow, request_realtime
 
 
@@ -83,6 +87,37 @@ def test_wall_clock_waits_until_the_deadline():
     deadline = clock.monotonic_ns() + 2_000_000
     clock.wait_until(deadline)
     assert clock.monotonic_ns() >= deadline
+
+
+@pytest.mark.parametrize("wait", ["sleep", "spin"])
+def test_each_waiting_policy_sleeps_what_it_says_and_ends_at_the_deadline(monkeypatch, wait):
+    # What the policies differ in is how they spend the wait, so that is what is counted:
+    # "spin" sleeps only its rest (a tenth of the period), then yields the CPU, and with it the
+    # GIL, at every turn until the GIL-holding spin of the last margin.
+    slept, yields, woke = [], [0], []
+    real_yield = os.sched_yield
+
+    def counting_yield():
+        yields[0] += 1
+        real_yield()
+
+    monkeypatch.setattr(clock_module.time, "sleep", slept.append)  # counted, not slept: the wait spins instead
+    monkeypatch.setattr(os, "sched_yield", counting_yield)
+    clock = WallClock.for_loop(100.0, 0.0002, wait)
+    deadline = clock.monotonic_ns() + 10_000_000
+    clock.wait_until(deadline, lambda: woke.append(clock.monotonic_ns()))
+    assert clock.monotonic_ns() >= deadline and len(woke) == 1
+    assert len(slept) == 1
+    if wait == "spin":
+        assert slept[0] == pytest.approx(AWAKE_REST_SHARE / 100.0) and yields[0] > 0
+        assert woke[0] >= deadline - 200_000  # awake, yielding, until the margin
+    else:
+        assert slept[0] > 0.009 and yields[0] == 0
+
+
+def test_waiting_awake_is_refused_for_an_unknown_policy():
+    with pytest.raises(ValueError, match="wait"):
+        WallClock.for_loop(500.0, 0.0002, "doze")
 
 
 def test_timing_window_statistics():

@@ -57,6 +57,11 @@ def register(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerun", metavar="off|spawn|connect[=ADDR]|FILE.rrd", help="live Rerun view (default off)")
     p.add_argument("--name", help="platform name: Zenoh keys live under stewart/<name>/ (default stewart)")
     p.add_argument("--cpu", type=int, metavar="N", help="pin the loop thread to CPU N ([loop] cpu; default unpinned)")
+    p.add_argument(
+        "--spin",
+        action="store_true",
+        help='keep the loop\'s CPU awake between ticks ([loop] wait = "spin"; needs --cpu)',
+    )
     p.add_argument("--zenoh-config", metavar="FILE", help="full Zenoh JSON5 config (router, TLS, ACL)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
     p.add_argument("--listen", metavar="ENDPOINT", help="Zenoh endpoint to listen on")
@@ -78,7 +83,12 @@ def build_config(args: argparse.Namespace):
         return with_overrides(
             cfg,
             backend={"kind": args.backend, "port": args.port, "baud": args.baud},
-            loop={"rate_hz": args.rate, "realtime": False if args.no_realtime else None, "cpu": args.cpu},
+            loop={
+                "rate_hz": args.rate,
+                "realtime": False if args.no_realtime else None,
+                "cpu": args.cpu,
+                "wait": "spin" if args.spin else None,
+            },
             controller={"kind": args.controller, "gains": args.gains, "trajectory": args.trajectory},
             bus={
                 "name": args.name,
@@ -292,6 +302,8 @@ def run(args: argparse.Namespace) -> int:
         if cfg.loop.cpu is not None:
             # After every helper has started: a thread inherits the CPUs of the thread that starts it.
             pinned = reserve_cpu_for_loop(cfg.loop.cpu)
+            if cfg.loop.wait == "spin":
+                pinned += ", awake between ticks"
         daemon.run(duration_s=args.duration)
     except DriverError as exc:
         raise CliError(f"driver: {exc}") from None

@@ -175,6 +175,10 @@ class LoopConfig:
     spin_margin_s: float = 0.0002
     overrun_fault_count: int = 25  # consecutive overruns that trip a fault
     cpu: int | None = None  # pin the loop thread to this CPU (sched_setaffinity); None = unpinned
+    # How the loop waits between ticks: "sleep" (until spin_margin_s before the deadline), or
+    # "spin" (a short rest, then awake with the GIL let go): its CPU never idles, so a tick starts
+    # on time with warm caches. "spin" needs ``cpu``: a CPU of its own (docs/architecture.md).
+    wait: str = "sleep"
 
 
 @dataclass(frozen=True)
@@ -305,6 +309,7 @@ def _validate_section(obj: Any, where: str) -> None:
         (BackendConfig, "protocol"): ("compact", "pololu"),
         (ControllerConfig, "kind"): tuple(CONTROLLERS),
         (SafetyConfig, "estop_mode"): ("hold", "relax"),
+        (LoopConfig, "wait"): ("sleep", "spin"),
     }
     for (cls, key), allowed in choices.items():
         if isinstance(obj, cls) and getattr(obj, key) not in allowed:
@@ -340,6 +345,11 @@ def _validate_section(obj: Any, where: str) -> None:
         raise ConfigError(f"{where}.rate_hz: at most {MAX_LOOP_RATE_HZ:g} Hz, got {obj.rate_hz:g}")
     if isinstance(obj, LoopConfig) and obj.cpu is not None and obj.cpu < 0:
         raise ConfigError(f"{where}.cpu: a CPU number (0, 1, ...), got {obj.cpu}")
+    if isinstance(obj, LoopConfig) and obj.wait == "spin" and obj.cpu is None:
+        raise ConfigError(
+            f'{where}.wait: "spin" needs {where}.cpu (a CPU of its own): a loop that never sleeps would starve '
+            "every other process on a CPU it shares"
+        )
     if isinstance(obj, SafetyConfig):
         for i, (lo, hi) in enumerate(zip(obj.envelope_min, obj.envelope_max, strict=True)):
             if not lo < hi:

@@ -2,7 +2,8 @@
 
 - :class:`WallClock`: the machine's monotonic and wall clocks; waits by sleeping until a margin
   before the deadline, then spinning (plain sleeps wake 0.3–4.5 ms late on this machine; the
-  spin takes the last ``spin_margin_s``, docs/architecture.md).
+  spin takes the last ``spin_margin_s``, docs/architecture.md). Or, on a CPU of its own, it
+  stays awake: a short rest, then a spin that lets go of the GIL (``awake_rest_s``).
 - :class:`SimulatedClock`: time that moves only when the loop waits or a tick says it spent
   time (:meth:`SimulatedClock.advance`). Loop and daemon tests run on it, so what they check
   does not depend on how loaded the machine is.
@@ -12,6 +13,7 @@ Both give monotonic ns (deadlines) and wall ns since the epoch (stamps at the ed
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Protocol
@@ -30,23 +32,51 @@ class LoopClock(Protocol):
         ...
 
 
-class WallClock:
-    """Real time: sleep until ``spin_margin_s`` before the deadline, then spin."""
+#: Share of the period a staying-awake loop still sleeps, at the start of each wait. The kernel
+#: throttles SCHED_FIFO work past 95 % of each second (``kernel.sched_rt_runtime_us``): a FIFO
+#: loop that never sleeps loses 50 ms a second (about 700 of 15 000 ticks at 1 kHz, measured).
+AWAKE_REST_SHARE = 0.1
 
-    def __init__(self, spin_margin_s: float = 0.0002):
+
+class WallClock:
+    """Real time: sleep until ``spin_margin_s`` before the deadline, then spin holding the GIL.
+
+    With ``awake_rest_s`` (a loop on a CPU of its own) it sleeps only that long after the tick,
+    then spins on ``sched_yield``, which lets go of the GIL at every turn, until the margin. The
+    CPU never idles, so the hypervisor and the power states do not take it: on the 2-core VM the
+    tick starts 2-5 µs late at p99 where a sleep wakes 440-460 µs late (docs/architecture.md)."""
+
+    def __init__(self, spin_margin_s: float = 0.0002, awake_rest_s: float | None = None):
         self.spin_margin_ns = int(spin_margin_s * 1e9)
+        self.awake_rest_ns = None if awake_rest_s is None else int(awake_rest_s * 1e9)
 
     monotonic_ns = staticmethod(time.monotonic_ns)
     wall_ns = staticmethod(time.time_ns)
 
     def wait_until(self, deadline_ns: int, on_wake: Callable[[], object] | None = None) -> None:
-        remaining = deadline_ns - time.monotonic_ns() - self.spin_margin_ns
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
+        mono = time.monotonic_ns
+        awake_until = deadline_ns - self.spin_margin_ns
+        if self.awake_rest_ns is None:
+            remaining = awake_until - mono()
+            if remaining > 0:
+                time.sleep(remaining * 1e-9)
+        else:
+            if awake_until - mono() > self.awake_rest_ns:
+                time.sleep(self.awake_rest_ns * 1e-9)
+            yield_cpu = os.sched_yield  # a system call: CPython lets go of the GIL around it
+            while mono() < awake_until:
+                yield_cpu()
         if on_wake is not None:
             on_wake()
-        while time.monotonic_ns() < deadline_ns:
+        while mono() < deadline_ns:
             pass
+
+    @classmethod
+    def for_loop(cls, rate_hz: float, spin_margin_s: float, wait: str) -> WallClock:
+        """The clock a loop at ``rate_hz`` waits on: ``wait`` is ``"sleep"`` or ``"spin"`` ([loop] wait)."""
+        if wait not in ("sleep", "spin"):
+            raise ValueError(f"wait: 'sleep' or 'spin', got {wait!r}")
+        return cls(spin_margin_s, AWAKE_REST_SHARE / rate_hz if wait == "spin" else None)
 
 
 class SimulatedClock:

@@ -121,7 +121,10 @@ class Daemon:
         clock: LoopClock | None = None,
     ):
         self.config = config
-        self.clock: LoopClock = WallClock(config.loop.spin_margin_s) if clock is None else clock
+        loop_cfg = config.loop
+        self.clock: LoopClock = (
+            WallClock.for_loop(loop_cfg.rate_hz, loop_cfg.spin_margin_s, loop_cfg.wait) if clock is None else clock
+        )
         self.platform = config.platform
         self.name = config.bus.name
         self.rate_hz = config.loop.rate_hz
