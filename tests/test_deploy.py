@@ -55,7 +55,13 @@ def test_the_unit_declares_the_sandbox_the_next_test_reproduces():
     assert u["StartLimitBurst"] and u["StartLimitIntervalSec"]
     assert u["DevicePolicy"] == ["closed"] and u["DeviceAllow"] and u["CapabilityBoundingSet"] == [""]
     assert "MemoryDenyWriteExecute" not in u  # numba's JIT needs writable executable memory
-    assert any("--cpu" in v for v in u["ExecStart"])
+    assert any("--cpu" in v and "--spin" in v for v in u["ExecStart"])
+
+
+def _unit_cpu_flags() -> list[str]:
+    """The unit's ``--cpu 1 --spin``, on this machine's last CPU (none on a single CPU)."""
+    cpus = os.sched_getaffinity(0)
+    return ["--cpu", str(max(cpus)), "--spin"] if len(cpus) > 1 else []
 
 
 def _sandbox_script(base: Path, commands: list[list[str]]) -> str:
@@ -135,7 +141,7 @@ def test_the_daemon_starts_and_runs_inside_the_units_sandbox():
                     "--log",
                     "/var/log/stewart-rt/run.mcap",
                     "--json",
-                    *(["--cpu", str(max(os.sched_getaffinity(0)))] if len(os.sched_getaffinity(0)) > 1 else []),
+                    *_unit_cpu_flags(),
                 ],
             ],
         )
@@ -150,7 +156,7 @@ def test_the_daemon_starts_and_runs_inside_the_units_sandbox():
         assert "no locator" not in r.stderr and "Traceback" not in r.stderr
         assert "kernels compiled and cached" in r.stderr and "ready: running" in r.stderr
         if len(os.sched_getaffinity(0)) > 1:  # the unit's --cpu: the loop's CPU reserved inside the sandbox too
-            assert "other threads on CPU" in r.stderr, r.stderr[-2000:]
+            assert "other threads on CPU" in r.stderr and "awake between ticks" in r.stderr, r.stderr[-2000:]
         summary = json.loads(r.stdout.strip().splitlines()[-1])
         assert summary["state"] == "stopped" and summary["ticks"] > 500
         assert any((base / "cache" / "numba").rglob("*.nbi"))  # the cache went where the unit says
