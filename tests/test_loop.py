@@ -103,7 +103,7 @@ def test_each_waiting_policy_sleeps_what_it_says_and_ends_at_the_deadline(monkey
 
     monkeypatch.setattr(clock_module.time, "sleep", slept.append)  # counted, not slept: the wait spins instead
     monkeypatch.setattr(os, "sched_yield", counting_yield)
-    clock = WallClock.for_loop(100.0, 0.0002, wait)
+    clock = WallClock.for_loop(100.0, 0.0002, awake=wait == "spin")
     deadline = clock.monotonic_ns() + 10_000_000
     clock.wait_until(deadline, lambda: woke.append(clock.monotonic_ns()))
     assert clock.monotonic_ns() >= deadline and len(woke) == 1
@@ -113,11 +113,6 @@ def test_each_waiting_policy_sleeps_what_it_says_and_ends_at_the_deadline(monkey
         assert woke[0] >= deadline - 200_000  # awake, yielding, until the margin
     else:
         assert slept[0] > 0.009 and yields[0] == 0
-
-
-def test_waiting_awake_is_refused_for_an_unknown_policy():
-    with pytest.raises(ValueError, match="wait"):
-        WallClock.for_loop(500.0, 0.0002, "doze")
 
 
 def test_timing_window_statistics():

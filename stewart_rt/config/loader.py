@@ -177,7 +177,7 @@ class LoopConfig:
     cpu: int | None = None  # pin the loop thread to this CPU (sched_setaffinity); None = unpinned
     # How the loop waits between ticks: "sleep" (until spin_margin_s before the deadline), or
     # "spin" (a short rest, then awake with the GIL let go): its CPU never idles, so a tick starts
-    # on time with warm caches. "spin" needs ``cpu``: a CPU of its own (docs/architecture.md).
+    # on time. "spin" needs ``cpu``: a CPU of its own (docs/architecture.md, "The GIL").
     wait: str = "sleep"
 
 

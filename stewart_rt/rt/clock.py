@@ -43,8 +43,8 @@ class WallClock:
 
     With ``awake_rest_s`` (a loop on a CPU of its own) it sleeps only that long after the tick,
     then spins on ``sched_yield``, which lets go of the GIL at every turn, until the margin. The
-    CPU never idles, so the hypervisor and the power states do not take it: on the 2-core VM the
-    tick starts 2-5 µs late at p99 where a sleep wakes 440-460 µs late (docs/architecture.md)."""
+    CPU never idles, so the hypervisor and the power states do not take it between ticks: the
+    daemon's lateness p99 and missed deadlines fell about ×0.35 on the 2-core VM (docs/architecture.md)."""
 
     def __init__(self, spin_margin_s: float = 0.0002, awake_rest_s: float | None = None):
         self.spin_margin_ns = int(spin_margin_s * 1e9)
@@ -55,16 +55,16 @@ class WallClock:
 
     def wait_until(self, deadline_ns: int, on_wake: Callable[[], object] | None = None) -> None:
         mono = time.monotonic_ns
-        awake_until = deadline_ns - self.spin_margin_ns
+        hold_gil_from = deadline_ns - self.spin_margin_ns
         if self.awake_rest_ns is None:
-            remaining = awake_until - mono()
+            remaining = hold_gil_from - mono()
             if remaining > 0:
                 time.sleep(remaining * 1e-9)
         else:
-            if awake_until - mono() > self.awake_rest_ns:
+            if hold_gil_from - mono() > self.awake_rest_ns:
                 time.sleep(self.awake_rest_ns * 1e-9)
             yield_cpu = os.sched_yield  # a system call: CPython lets go of the GIL around it
-            while mono() < awake_until:
+            while mono() < hold_gil_from:
                 yield_cpu()
         if on_wake is not None:
             on_wake()
@@ -72,11 +72,9 @@ class WallClock:
             pass
 
     @classmethod
-    def for_loop(cls, rate_hz: float, spin_margin_s: float, wait: str) -> WallClock:
-        """The clock a loop at ``rate_hz`` waits on: ``wait`` is ``"sleep"`` or ``"spin"`` ([loop] wait)."""
-        if wait not in ("sleep", "spin"):
-            raise ValueError(f"wait: 'sleep' or 'spin', got {wait!r}")
-        return cls(spin_margin_s, AWAKE_REST_SHARE / rate_hz if wait == "spin" else None)
+    def for_loop(cls, rate_hz: float, spin_margin_s: float, awake: bool) -> WallClock:
+        """The clock a loop at ``rate_hz`` waits on; ``awake``: it rests AWAKE_REST_SHARE of each period, then spins."""
+        return cls(spin_margin_s, AWAKE_REST_SHARE / rate_hz if awake else None)
 
 
 class SimulatedClock:

@@ -123,7 +123,9 @@ class Daemon:
         self.config = config
         loop_cfg = config.loop
         self.clock: LoopClock = (
-            WallClock.for_loop(loop_cfg.rate_hz, loop_cfg.spin_margin_s, loop_cfg.wait) if clock is None else clock
+            WallClock.for_loop(loop_cfg.rate_hz, loop_cfg.spin_margin_s, awake=loop_cfg.wait == "spin")
+            if clock is None
+            else clock
         )
         self.platform = config.platform
         self.name = config.bus.name
