@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Callable
 
@@ -36,3 +37,15 @@ def summary(samples_us: np.ndarray) -> dict[str, float]:
 def row(name: str, s: dict[str, float], base: dict[str, float] | None = None) -> str:
     ratio = f"  ×{base['median_us'] / s['median_us']:.1f} vs baseline" if base else ""
     return f"{name:<34} median {s['median_us']:9.2f} µs   p99 {s['p99_us']:9.2f} µs{ratio}"
+
+
+def alternating_runs_parser(doc: str, seconds: float, rounds: int, rate_hz: float) -> argparse.ArgumentParser:
+    """The options of a bench that alternates two variants of the daemon over rounds of fresh runs
+    (bench_pinning, bench_wait): ``--seconds`` a run, ``--rounds``, the loop's ``--cpu`` and ``--rate``, ``--json``."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=seconds)
+    ap.add_argument("--rounds", type=int, default=rounds)
+    ap.add_argument("--cpu", type=int, default=1)
+    ap.add_argument("--rate", type=float, default=rate_hz)
+    ap.add_argument("--json", action="store_true")
+    return ap

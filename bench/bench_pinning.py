@@ -18,6 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from _stats import alternating_runs_parser
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -48,12 +50,7 @@ def one_run(seconds: float, cpu: int | None, rate_hz: float) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=600.0)
-    ap.add_argument("--rounds", type=int, default=1)
-    ap.add_argument("--cpu", type=int, default=1)
-    ap.add_argument("--rate", type=float, default=500.0)
-    ap.add_argument("--json", action="store_true")
+    ap = alternating_runs_parser(__doc__, seconds=600.0, rounds=1, rate_hz=500.0)
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:

@@ -1,5 +1,7 @@
-"""How the loop waits between ticks: sleep then spin (the default) against staying awake
-(``--spin``, ``[loop] wait = "spin"``), the daemon otherwise as the unit runs it.
+"""How the loop waits between ticks: asleep (run's default) against awake (--spin), in the real daemon.
+
+Sleep then spin (the default) against staying awake (``--spin``, ``[loop] wait = "spin"``),
+the daemon otherwise as the unit runs it.
 
 Each run is a fresh ``stewart-rt run`` (sim backend, bus on 127.0.0.1, an MCAP log, SCHED_FIFO,
 the loop's CPU reserved with ``--cpu``) for ``--seconds``. The two policies alternate over
@@ -12,7 +14,6 @@ the daemon used, and the spin/sleep ratios of those medians.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
@@ -21,6 +22,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from _stats import alternating_runs_parser
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = ("missed_deadlines", "lateness_p99_us", "compute_p99_us", "control_p99_us")
@@ -43,13 +46,7 @@ def one_run(policy: str, seconds: float, rate_hz: float, cpu: int, folder: Path,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--seconds", type=float, default=15.0)
-    ap.add_argument("--rate", type=float, default=1000.0)
-    ap.add_argument("--cpu", type=int, default=1)
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args()
+    args = alternating_runs_parser(__doc__, seconds=15.0, rounds=5, rate_hz=1000.0).parse_args()
     runs: list[dict] = []
     print(f"load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
     with tempfile.TemporaryDirectory(prefix="stewart-rt-bench-wait-") as tmp:
