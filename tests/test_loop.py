@@ -8,6 +8,7 @@ import itertools
 import os
 import sys
 import threading
+import time
 
 import pytest
 
@@ -113,6 +114,38 @@ def test_each_waiting_policy_sleeps_what_it_says_and_ends_at_the_deadline(monkey
         assert woke[0] >= deadline - 200_000  # awake, yielding, until the margin
     else:
         assert slept[0] > 0.009 and yields[0] == 0
+
+
+def test_an_awake_wait_lets_go_of_the_gil_at_every_turn_and_the_final_spin_does_not():
+    """With a 1 s switch interval, a helper that wants the GIL gets it during a 0.2 s wait only if
+    the waiting thread lets go by itself: the awake wait does (sched_yield), a GIL-holding spin of
+    the same length does not. Counted, not timed."""
+    progress, stop = [0], threading.Event()
+
+    def helper():
+        while not stop.is_set():
+            progress[0] += 1
+            time.sleep(1e-4)  # each turn wants the GIL again
+
+    def helper_turns_during(clock):
+        before = progress[0]
+        clock.wait_until(clock.monotonic_ns() + 200_000_000)
+        return progress[0] - before
+
+    old = sys.getswitchinterval()
+    th = threading.Thread(target=helper, daemon=True)
+    sys.setswitchinterval(1.0)
+    try:
+        th.start()
+        while progress[0] == 0:
+            time.sleep(1e-3)
+        awake = helper_turns_during(WallClock(spin_margin_s=0.0, awake_rest_s=1e-6))
+        holding = helper_turns_during(WallClock(spin_margin_s=0.2))  # the whole wait is the final spin
+    finally:
+        stop.set()
+        th.join(5)
+        sys.setswitchinterval(old)
+    assert awake > 10 and holding <= 1, (awake, holding)
 
 
 def test_timing_window_statistics():
