@@ -50,7 +50,7 @@ MODE_EFFORT = 1  # efforts applied directly: N along legs or N·m on servo shaft
 MODE_SERVO = 2  # RC servo loop towards latched target angles (rotary only)
 
 #: |n·t| / (|n| |t|) below this is a servo singularity (rod tangent to the arm's circle).
-SERVO_SINGULARITY_COSINE = 1e-3
+SERVO_SINGULARITY_COSINE = 0.05
 
 
 class PlantEnvelopeError(RuntimeError):

@@ -259,16 +259,16 @@ def test_limp_servos_let_the_platform_sag_to_rest_and_pulses_lift_it_back(rotary
                 break
             time.sleep(1.0 / RATE_HZ)
         assert emulator.stats["plant_envelope_errors"] >= 1
-        # The collapse twists the platform in yaw, one way or the other with the tick timing, so an
-        # arm may end above home, below it, or passing through it: what holds on every branch is
-        # that it left home, and that the pots read where the arms lie now (at rest against the
-        # limit), up to the end of their travel, which spans the pulse range: compared as pulses,
-        # clipped. Its height does not hold on every branch: under CI load one run lay 19 mm above
-        # home (a plain limp plant falls 45 mm in 0.12 s), which is left to study.
+        # The collapse twists the platform in yaw, so an arm may end above home, below it, or
+        # passing through it: what holds for every arm is that the pots read where it lies now (at
+        # rest against the limit), up to the end of their travel, which spans the pulse range:
+        # compared as pulses, clipped. The platform itself falls 40-45 mm whatever the emulator's
+        # step timing (docs/sim_plant.md, "Envelope"; it once came to rest 19 mm above home under
+        # load, when the servo singularity band was thinner than a step).
         time.sleep(5.0 / RATE_HZ)  # the platform lies still now: read the pots and the truth together
         fb = drv.read()
         truth = emulator.plant.state()
-        assert abs(truth.pose[2]) > 0.01 or np.max(np.abs(truth.pose[3:])) > 0.1
+        assert -0.05 < truth.pose[2] < -0.035, truth.pose
         assert np.max(np.abs(fb.actuator_positions - home)) > 0.1
         m = emulator.mapper
         lies = np.clip(m.raw_pulses(truth.actuator_positions), m.pulse_min_us, m.pulse_max_us)

@@ -77,6 +77,23 @@ def test_energy_is_conserved_over_10_s_with_limp_servos_and_no_gravity(rotary):
     assert abs(plant.energy() - e0) <= 1e-9 * e0
 
 
+@pytest.mark.parametrize("step_s", [1.0e-3, 1.17e-3, 1.3e-3, 5e-3, 20e-3])
+def test_a_limp_collapse_stops_at_the_servo_singularity_whatever_the_step(rotary, step_s):
+    # With a band of 1e-3 a 1.17 ms step carried the arms through the toggle position unseen: they
+    # spun at 925 rad/s and the platform came to rest 21 mm above home (docs/sim_plant.md, "Envelope").
+    plant = Plant(rotary, physics_dt=5e-4)
+    plant.reset(np.zeros(6))
+    plant.relax()
+    e0, most, fastest = plant.energy(), -np.inf, 0.0
+    with pytest.raises(PlantEnvelopeError, match="singularity"):
+        for _ in range(int(1.0 / step_s)):  # bounded: it falls in about 0.12 s
+            plant.step(step_s)
+            most = max(most, plant.energy())
+            fastest = max(fastest, float(np.max(np.abs(plant.state().actuator_velocities))))
+    assert most <= e0 + 1e-6  # limp and undamped: it may trade height for speed, never gain energy
+    assert fastest < 60.0 and -0.047 < plant.state().pose[2] < -0.035
+
+
 def test_servo_accelerations_match_the_joint_space_model_with_arm_inertia(rotary):
     rng = np.random.default_rng(5)
     plant = Plant(rotary)
