@@ -176,8 +176,9 @@ class LoopConfig:
     overrun_fault_count: int = 25  # consecutive overruns that trip a fault
     cpu: int | None = None  # pin the loop thread to this CPU (sched_setaffinity); None = unpinned
     # How the loop waits between ticks: "sleep" (until spin_margin_s before the deadline), or
-    # "spin" (a short rest, then awake with the GIL let go): its CPU never idles, so a tick starts
-    # on time. "spin" needs ``cpu``: a CPU of its own (docs/architecture.md, "The GIL").
+    # "spin" (a short rest after the tick, then awake with the GIL let go): a late wake-up lands
+    # early in the period, not at the deadline. "spin" needs ``cpu``: a CPU of its own
+    # (docs/architecture.md, "The GIL").
     wait: str = "sleep"
 
 

@@ -42,9 +42,10 @@ class WallClock:
     """Real time: sleep until ``spin_margin_s`` before the deadline, then spin holding the GIL.
 
     With ``awake_rest_s`` (a loop on a CPU of its own) it sleeps only that long after the tick,
-    then spins on ``sched_yield``, which lets go of the GIL at every turn, until the margin. The
-    CPU never idles, so the hypervisor and the power states do not take it between ticks: the
-    daemon's lateness p99 and missed deadlines fell about ×0.35 on the 2-core VM (docs/architecture.md)."""
+    then spins on ``sched_yield``, which lets go of the GIL at every turn, until the margin. A late
+    wake-up from that short sleep lands early in the period, where the spin absorbs it, not at the
+    deadline: the daemon's lateness p99 and missed deadlines fell about ×0.35 on the 2-core VM
+    (docs/architecture.md)."""
 
     def __init__(self, spin_margin_s: float = 0.0002, awake_rest_s: float | None = None):
         self.spin_margin_ns = int(spin_margin_s * 1e9)
