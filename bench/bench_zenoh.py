@@ -11,9 +11,10 @@
    message and per tick budget, and the loop's compute/lateness with and without it.
 
 ``--cpu N`` reserves CPU N for the loop in section 2, as ``stewart-rt run --cpu N`` does; the
-publisher process then starts off that CPU too, as a sender on another host is.
+publisher process then starts off that CPU too, as a sender on another host is. ``--spin`` (with
+``--cpu``) keeps the loop awake between ticks, as ``run --spin`` and the shipped unit do.
 
-Run: ``python bench/bench_zenoh.py [--quick] [--cpu N]``. Figures are printed, never asserted.
+Run: ``python bench/bench_zenoh.py [--quick] [--cpu N [--spin]]``. Figures are printed, never asserted.
 """
 
 from __future__ import annotations
@@ -169,14 +170,15 @@ def bench_put_to_ports(count: int) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------------------- 2/3. the daemon
 
 
-def make_daemon(rate_hz: float, endpoint: str | None):
+def make_daemon(rate_hz: float, endpoint: str | None, loop_cpu: int | None = None, awake: bool = False):
     from stewart_rt.config.loader import load_config, with_overrides
     from stewart_rt.service.daemon import Daemon
 
     bus = {"enabled": endpoint is not None, "name": "bench"}
     if endpoint:
         bus["listen"] = endpoint
-    cfg = with_overrides(load_config(None), loop={"rate_hz": rate_hz}, bus=bus)
+    loop = {"rate_hz": rate_hz, "cpu": loop_cpu, "wait": "spin" if awake else "sleep"}
+    cfg = with_overrides(load_config(None), loop=loop, bus=bus)
     return Daemon(cfg)
 
 
@@ -188,10 +190,14 @@ def phase_floor(delivery_us: np.ndarray, period_us: float, n: int = 200_000) -> 
 
 
 def bench_put_to_pulse(
-    count: int, rate_hz: float, deliveries: dict[str, np.ndarray] | None = None, loop_cpu: int | None = None
+    count: int,
+    rate_hz: float,
+    deliveries: dict[str, np.ndarray] | None = None,
+    loop_cpu: int | None = None,
+    awake: bool = False,
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    daemon = make_daemon(rate_hz, endpoint)
+    daemon = make_daemon(rate_hz, endpoint, loop_cpu, awake)
     reader = daemon.ring.reader()
     first_tick: dict[int, tuple[int, float]] = {}
     done = threading.Event()
@@ -241,7 +247,8 @@ def bench_put_to_pulse(
         collector.join()
     take_us = np.array([(first_tick[q][0] - t) / 1e3 for q, t in sent.items() if q in first_tick])
     pulse_us = np.array([(first_tick[q][0] - t) / 1e3 + first_tick[q][1] for q, t in sent.items() if q in first_tick])
-    print(f"\n2. setpoint put → pulse written, daemon on the sim at {rate_hz:g} Hz ({daemon.realtime})")
+    waits = "awake between ticks" if awake else "asleep between ticks"
+    print(f"\n2. setpoint put → pulse written, daemon on the sim at {rate_hz:g} Hz ({daemon.realtime}; {waits})")
     print(
         f"   {len(take_us)}/{count} setpoints seen in the rows; accepted {daemon.counters.setpoints_accepted}, "
         f"rows the collector lost {reader.dropped_total}"
@@ -316,11 +323,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     ap.add_argument("--rate", type=float, default=1000.0, help="daemon loop rate (default 1000 Hz)")
     ap.add_argument("--cpu", type=int, metavar="N", help="section 2: reserve CPU N for the loop, as `run --cpu N`")
+    ap.add_argument("--spin", action="store_true", help="section 2: the loop stays awake between ticks (needs --cpu)")
     args = ap.parse_args()
+    if args.spin and args.cpu is None:
+        ap.error("--spin needs --cpu N: a loop that never sleeps needs a CPU of its own")
     n = 200 if args.quick else 1000
     deliveries = bench_put_to_ports(n)
     cpus = os.sched_getaffinity(0)
-    bench_put_to_pulse(100 if args.quick else 300, args.rate, deliveries, loop_cpu=args.cpu)
+    bench_put_to_pulse(100 if args.quick else 300, args.rate, deliveries, loop_cpu=args.cpu, awake=args.spin)
     os.sched_setaffinity(0, cpus)  # the reservation moved this thread too (and the publisher it started)
     bench_telemetry(3.0 if args.quick else 10.0, args.rate)
 

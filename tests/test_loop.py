@@ -13,6 +13,7 @@ import time
 import pytest
 
 from stewart_rt.rt import clock as clock_module
+from stewart_rt.rt import spin as spin_module
 from stewart_rt.rt.clock import AWAKE_REST_SHARE, SimulatedClock, WallClock
 from stewart_rt.rt.loop import FixedRateLoop, TimingWindow, request_realtime
 
@@ -90,35 +91,75 @@ def test_wall_clock_waits_until_the_deadline():
     assert clock.monotonic_ns() >= deadline
 
 
-@pytest.mark.parametrize("wait", ["sleep", "spin"])
+@pytest.mark.parametrize("wait", ["sleep", "spin", "spin in Python"])
 def test_each_waiting_policy_sleeps_what_it_says_and_ends_at_the_deadline(monkeypatch, wait):
     # What the policies differ in is how they spend the wait, so that is what is counted:
-    # "spin" sleeps only its rest (a tenth of the period), then yields the CPU, and with it the
-    # GIL, at every turn until the GIL-holding spin of the last margin.
-    slept, yields, woke = [], [0], []
-    real_yield = os.sched_yield
+    # "spin" sleeps only its rest (a tenth of the period), then spins with the GIL let go
+    # (rt.spin) until the GIL-holding spin of the last margin; where rt.spin cannot load, it
+    # yields the CPU, and with it the GIL, at every turn of a Python loop instead.
+    slept, yields, spins, woke = [], [0], [], []
+    real_yield, real_spin = os.sched_yield, spin_module.spin_until_without_gil
 
     def counting_yield():
         yields[0] += 1
         real_yield()
 
+    def counting_spin(deadline_ns):
+        spins.append(deadline_ns)
+        return real_spin(deadline_ns)
+
     monkeypatch.setattr(clock_module.time, "sleep", slept.append)  # counted, not slept: the wait spins instead
     monkeypatch.setattr(os, "sched_yield", counting_yield)
-    clock = WallClock.for_loop(100.0, 0.0002, awake=wait == "spin")
+    monkeypatch.setattr(spin_module, "spin_until_without_gil", counting_spin)
+    if wait == "spin in Python":
+        monkeypatch.setattr(spin_module, "AVAILABLE", False)
+    clock = WallClock.for_loop(100.0, 0.0002, awake=wait != "sleep")
     deadline = clock.monotonic_ns() + 10_000_000
     clock.wait_until(deadline, lambda: woke.append(clock.monotonic_ns()))
     assert clock.monotonic_ns() >= deadline and len(woke) == 1
     assert len(slept) == 1
-    if wait == "spin":
-        assert slept[0] == pytest.approx(AWAKE_REST_SHARE / 100.0) and yields[0] > 0
-        assert woke[0] >= deadline - 200_000  # awake, yielding, until the margin
+    if wait == "sleep":
+        assert slept[0] > 0.009 and yields[0] == 0 and spins == []
     else:
-        assert slept[0] > 0.009 and yields[0] == 0
+        assert slept[0] == pytest.approx(AWAKE_REST_SHARE / 100.0)
+        assert woke[0] >= deadline - 200_000  # awake until the margin
+        if wait == "spin":
+            assert spins == [deadline - 200_000] and yields[0] == 0
+        else:
+            assert spins == [] and yields[0] > 0
+
+
+def test_the_spin_without_the_gil_ends_at_its_deadline_and_lets_a_helper_run_throughout():
+    """rt.spin reads the clock time.monotonic_ns reads, and never asks for the GIL while it
+    spins: a helper thread doing pure Python work, which never lets go by itself, keeps running.
+    Counted, not timed."""
+    assert spin_module.AVAILABLE  # Linux: libc's clock_gettime
+    progress, stop = [0], threading.Event()
+
+    def busy_helper():
+        while not stop.is_set():
+            progress[0] += 1
+
+    th = threading.Thread(target=busy_helper, daemon=True)
+    th.start()
+    try:
+        while progress[0] == 0:
+            time.sleep(1e-3)
+        before = progress[0]
+        deadline = time.monotonic_ns() + 100_000_000
+        turns = spin_module.spin_until_without_gil(deadline)
+        after = progress[0]
+        assert time.monotonic_ns() >= deadline and turns > 0
+    finally:
+        stop.set()
+        th.join(5)
+    assert after - before > 1000, after - before
+    assert spin_module.spin_until_without_gil(0) == 0  # a deadline that has passed returns at once
 
 
 def test_an_awake_wait_lets_go_of_the_gil_at_every_turn_and_the_final_spin_does_not():
     """With a 1 s switch interval, a helper that wants the GIL gets it during a 0.2 s wait only if
-    the waiting thread lets go by itself: the awake wait does (sched_yield), a GIL-holding spin of
+    the waiting thread lets go by itself: the awake wait does (rt.spin), a GIL-holding spin of
     the same length does not. Counted, not timed."""
     progress, stop = [0], threading.Event()
 

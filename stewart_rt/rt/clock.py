@@ -3,7 +3,7 @@
 - :class:`WallClock`: the machine's monotonic and wall clocks; waits by sleeping until a margin
   before the deadline, then spinning (plain sleeps wake 0.3–4.5 ms late on this machine; the
   spin takes the last ``spin_margin_s``, docs/architecture.md). Or, on a CPU of its own, it
-  stays awake: a short rest, then a spin that lets go of the GIL (``awake_rest_s``).
+  stays awake: a short rest, then a spin without the GIL (``awake_rest_s``).
 - :class:`SimulatedClock`: time that moves only when the loop waits or a tick says it spent
   time (:meth:`SimulatedClock.advance`). Loop and daemon tests run on it, so what they check
   does not depend on how loaded the machine is.
@@ -18,6 +18,8 @@ import time
 from collections.abc import Callable
 from typing import Protocol
 
+from stewart_rt.rt import spin
+
 
 class LoopClock(Protocol):
     """What the loop and the daemon need of time."""
@@ -31,6 +33,10 @@ class LoopClock(Protocol):
         ``on_wake`` runs once the waiting that lets go of the GIL is over (before any spin)."""
         ...
 
+    def warm_up(self) -> None:
+        """Load whatever the wait compiles, before the first deadline."""
+        ...
+
 
 #: Share of the period a staying-awake loop still sleeps, at the start of each wait. The kernel
 #: throttles SCHED_FIFO work past 95 % of each second (``kernel.sched_rt_runtime_us``): a FIFO
@@ -42,10 +48,10 @@ class WallClock:
     """Real time: sleep until ``spin_margin_s`` before the deadline, then spin holding the GIL.
 
     With ``awake_rest_s`` (a loop on a CPU of its own) it sleeps only that long after the tick,
-    then spins on ``sched_yield``, which lets go of the GIL at every turn, until the margin. A late
-    wake-up from that short sleep lands early in the period, where the spin absorbs it, not at the
-    deadline: the daemon's lateness p99 and missed deadlines fell about ×0.35 on the 2-core VM
-    (docs/architecture.md)."""
+    then spins with the GIL let go (:mod:`stewart_rt.rt.spin`; a ``sched_yield`` loop where that
+    cannot load) until the margin. A late wake-up from that short sleep lands early in the period,
+    where the spin absorbs it, not at the deadline: the daemon's lateness p99 and missed deadlines
+    fell about ×0.35 on the 2-core VM (docs/architecture.md)."""
 
     def __init__(self, spin_margin_s: float = 0.0002, awake_rest_s: float | None = None):
         self.spin_margin_ns = int(spin_margin_s * 1e9)
@@ -64,13 +70,20 @@ class WallClock:
         else:
             if hold_gil_from - mono() > self.awake_rest_ns:
                 time.sleep(self.awake_rest_ns * 1e-9)
-            yield_cpu = os.sched_yield  # a system call: CPython lets go of the GIL around it
-            while mono() < hold_gil_from:
-                yield_cpu()
+            if spin.AVAILABLE:
+                spin.spin_until_without_gil(hold_gil_from)  # the helpers keep the GIL, as while asleep
+            else:
+                yield_cpu = os.sched_yield  # a system call: CPython lets go of the GIL around it
+                while mono() < hold_gil_from:
+                    yield_cpu()
         if on_wake is not None:
             on_wake()
         while mono() < deadline_ns:
             pass
+
+    def warm_up(self) -> None:
+        if self.awake_rest_ns is not None and spin.AVAILABLE:
+            spin.spin_until_without_gil(0)  # numba loads its cache at the first call
 
     @classmethod
     def for_loop(cls, rate_hz: float, spin_margin_s: float, awake: bool) -> WallClock:
@@ -97,6 +110,9 @@ class SimulatedClock:
             self._now_ns = deadline_ns
         if on_wake is not None:
             on_wake()
+
+    def warm_up(self) -> None:
+        pass  # nothing compiled: waiting only moves the time
 
     def advance(self, seconds: float) -> None:
         """Let ``seconds`` of simulated time pass (a tick's compute, a slow board, a stall)."""

@@ -701,6 +701,7 @@ class Daemon:
             self.control.update_pose(z, z, z, ref.q, 1.0 / self.rate_hz, closed_loop=closed)
         self.estimator.update(ref.q)
         self.estimator.reset(z)
+        self.clock.warm_up()
         # The setpoint checks run on the bus's intake thread: loading their kernels there at the
         # first setpoint held the GIL for about 10 ms.
         with contextlib.suppress(Rejection):
