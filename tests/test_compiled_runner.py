@@ -173,6 +173,28 @@ def test_compiled_runner_stops_at_the_same_cost_limit_and_itae(thesis):
     assert b.record.t.size == 0
 
 
+@pytest.mark.parametrize("cost_limit", [math.inf, "a third"])
+def test_a_run_that_ends_early_records_the_same_rows_in_both_runners(thesis, cost_limit):
+    # thesis-1000hz has no margin for the one-tick delay: the run leaves the plant's envelope. The
+    # compiled runner's output arrays are not filled beforehand, so its last row must get its NaN
+    # (no control step) from the kernel, exactly where the Python loop leaves one.
+    sc, platform, rate, refs, gains = _setup("thesis-nominal")
+    delay = 1.0 / rate
+
+    def run(engine, limit=math.inf):
+        ctl = make_controller("pb-sismc", platform, gains, rate)
+        kw = {"actuation_delay_s": delay, "engine": engine, "cost_limit": limit}
+        return run_closed_loop(platform, sc.make_plant(platform), ctl, refs, rate, **kw)
+
+    limit = run("python").cost / 3 if cost_limit == "a third" else math.inf
+    a, b = run("python", limit), run("compiled", limit)
+    assert (a.diverged, a.aborted) == ((True, False) if limit == math.inf else (False, True))
+    assert a.record.t.size < len(refs)  # it ended early
+    _assert_same_run(a, b)
+    for key in ("q_measured", "effort", "e", "e_dot", "s", "w", "q_true", "pose_true"):
+        assert np.array_equal(np.isnan(getattr(b.record, key)), np.isnan(getattr(a.record, key))), key
+
+
 def test_compiled_runner_refuses_a_plant_with_python_callables(thesis):
     refs = precompute_references(thesis, make_trajectory("hold", thesis), 1000.0, 0.01)
     plant = Plant(thesis, actuator_disturbance=lambda t: np.zeros(6))

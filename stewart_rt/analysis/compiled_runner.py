@@ -321,6 +321,7 @@ def closed_loop_kernel(
     j = 0  # the newest sample old enough for the latency (never moves back)
     running = 0.0
     last = -1
+    controlled = -1  # the last row whose control step was recorded
     end = 0
     for k in range(rows):
         q_true = q_hist[n_hist - 1]
@@ -413,6 +414,7 @@ def closed_loop_kernel(
             q_hist[n_hist, i] = out[0, i]
         n_hist += 1
         if record:
+            controlled = k
             for i in range(6):
                 out_qm[k, i] = qm[i]
                 out_e[k, i] = st[_ST_E, i]
@@ -422,6 +424,12 @@ def closed_loop_kernel(
                 out_u[k, i] = u[i]
                 if rotary:
                     out_pw[k, i] = pw[i]
+    if record and last >= 0 and controlled < last:  # the last row had no control step: NaN, as documented
+        for i in range(6):
+            out_qm[last, i] = out_e[last, i] = out_ed[last, i] = out_s[last, i] = math.nan
+            out_w[last, i] = out_u[last, i] = math.nan
+            if rotary:
+                out_pw[last, i] = math.nan
     result[R_END] = end
     result[R_LAST] = last
     result[R_COST] = running
@@ -430,7 +438,9 @@ def closed_loop_kernel(
 
 @dataclass
 class CompiledRun:
-    """What one kernel call produced (arrays (rows, 6) when recorded, else empty)."""
+    """What one kernel call produced (arrays (rows, 6) when recorded, else empty). Rows 0..last
+    hold the run, with NaN in the control series of a last row that had no control step (and in
+    the pulses of a platform without servos); rows after last are left unwritten."""
 
     end: int
     last: int
@@ -474,8 +484,11 @@ def run_case(
     mode, consts, consts_unit, *law_args = ctl.kernel_arguments()
     m_mats, m_vecs, m_ok = case.table.model(mode, consts, consts_unit)
     n = rows if record else 0
-    out = [np.full((n, 6), np.nan) for _ in range(8)]
-    states = np.full((n, 13), np.nan)
+    # Not filled: the kernel writes rows 0..last (NaN where a row had no control step), and
+    # nobody reads past last. A fill was one more pass over 4.9 MB, 3 % of a 10 s run.
+    out = [np.empty((n, 6)) for _ in range(7)]
+    out.append(np.empty((n, 6)) if platform.is_rotary else np.full((n, 6), np.nan))  # pulses
+    states = np.empty((n, 13))
     result = np.zeros(RESULT_SIZE)
     snap = case.snapshot
     tb = case.table
