@@ -42,3 +42,19 @@ def test_compiled_pulses_match_the_mapper(rotary, d):
     ref = mapper.to_pulses(angles)
     np.testing.assert_array_equal(pw, ref.pulse_widths_us)
     np.testing.assert_array_equal(clamped, ref.clamped)
+
+
+def _away_from_gimbal_lock(q: list[float]) -> bool:
+    norm2 = sum(x * x for x in q)
+    return norm2 > 1e-6 and abs(2 * (q[1] * q[3] - q[0] * q[2])) < 0.99 * norm2  # |sin pitch| < 0.99
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=4, max_size=4).filter(_away_from_gimbal_lock))
+def test_the_compiled_euler_angles_of_a_quaternion_match_the_frames_module(q):
+    # The compiled runner records poses with it; frames is the readable reference (pitch away from ±90°).
+    from stewart_rt.core.frames import euler_from_matrix, matrix_from_quaternion_wxyz
+    from stewart_rt.core.kernels import euler_from_quaternion_wxyz
+
+    expected = euler_from_matrix(matrix_from_quaternion_wxyz(np.array(q)))
+    np.testing.assert_allclose(euler_from_quaternion_wxyz(*q), expected, rtol=0, atol=1e-12)

@@ -38,7 +38,7 @@ from sim_plant.plant import KernelSnapshot, Plant, envelope_message
 from stewart_rt.core.controllers import Controller, control_law_kernel, control_model_kernel, make_controller
 from stewart_rt.core.gains import ControllerGains
 from stewart_rt.core.geometry import Platform
-from stewart_rt.core.kernels import CompiledPulses, pulses_kernel
+from stewart_rt.core.kernels import CompiledPulses, euler_from_quaternion_wxyz, pulses_kernel
 from stewart_rt.core.kinematics import home_servo_angles
 from stewart_rt.core.pwm import PulseMapper
 from stewart_rt.core.reference import Reference
@@ -284,8 +284,8 @@ def closed_loop_kernel(
     io, params, params_payload, payload_time, payload_on, plant_mode, q0,
     dt, h, n_sub, delay_ticks, frac, h_frac, n_sub_frac,
     noise, has_noise, resolution, latency,
-    itae, scale, cost_limit, record,
-    out_qt, out_qm, out_e, out_ed, out_s, out_w, out_u, out_pw, out_y, result,
+    itae, scale, cost_limit, record, home_position,
+    out_qt, out_qm, out_e, out_ed, out_s, out_w, out_u, out_pw, out_pose, result,
 ):  # fmt: skip  # pragma: no cover - compiled; held to the Python runner by tests
     """Every tick of one closed-loop run (the loop of ``run_closed_loop``, in the same order).
 
@@ -293,8 +293,9 @@ def closed_loop_kernel(
     state after its reset (advanced in place). The command of tick k lands at
     t_{k+delay_ticks} + frac: the plant steps ``frac`` on the old command, takes the oldest queued
     one, then steps dt − frac. The sensors see every recorded plant sample (one per step) through
-    their latency. With ``record`` the ``out_*`` rows 0..last are written (``out_y``: the plant
-    state vector, for poses); ``result`` gets the R_* slots.
+    their latency. With ``record`` the ``out_*`` rows 0..last are written (``out_pose``: the
+    plant's true pose relative to home, ``home_position`` its absolute origin there, as
+    ``sim_plant.model.pose_from_state``); ``result`` gets the R_* slots.
     """
     rows = r_q.shape[0]
     q_hist = np.empty((2 * rows, 6))  # every Plant.step records one sample (two per tick with frac)
@@ -340,8 +341,9 @@ def closed_loop_kernel(
         if record:
             for i in range(6):
                 out_qt[k, i] = q_true[i]
-            for i in range(13):
-                out_y[k, i] = y[i]
+            for i in range(3):
+                out_pose[k, i] = y[i] - home_position[i]
+            out_pose[k, 3], out_pose[k, 4], out_pose[k, 5] = euler_from_quaternion_wxyz(y[3], y[4], y[5], y[6])
         last = k
         if running > cost_limit:
             end = 4
@@ -455,7 +457,7 @@ class CompiledRun:
     w: np.ndarray
     effort: np.ndarray
     pulses: np.ndarray
-    states: np.ndarray  # (rows, 13) plant state vectors
+    pose_true: np.ndarray  # (rows, 6) the plant's poses relative to home
 
 
 def loop_controller(controller: Controller, case: PreparedCase) -> Controller:
@@ -488,7 +490,7 @@ def run_case(
     # nobody reads past last. A fill was one more pass over 4.9 MB, 3 % of a 10 s run.
     out = [np.empty((n, 6)) for _ in range(7)]
     out.append(np.empty((n, 6)) if platform.is_rotary else np.full((n, 6), np.nan))  # pulses
-    states = np.empty((n, 13))
+    poses = np.empty((n, 6))
     result = np.zeros(RESULT_SIZE)
     snap = case.snapshot
     tb = case.table
@@ -505,7 +507,7 @@ def run_case(
         dt, case.h, case.n_sub, case.delay_ticks, case.delay_frac_s, case.h_frac, case.n_sub_frac,
         case.noise, case.has_noise, case.resolution, case.latency_s,
         cost == "itae", platform.arm_length_m if rotary else 1.0, float(cost_limit), record,
-        *out, states, result,
+        platform.home_absolute_position, *out, poses, result,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     end, last = int(result[R_END]), int(result[R_LAST])
@@ -520,25 +522,8 @@ def run_case(
     elif end == END_COST_LIMIT:
         reason = f"cost passed {cost_limit:.4g} {_tick_at(last, dt)}"
     qt, qm, e, ed, s, w, u, pw = out
-    return CompiledRun(end, last, float(result[R_COST]), reason, wall, qt, qm, e, ed, s, w, u, pw, states)
+    return CompiledRun(end, last, float(result[R_COST]), reason, wall, qt, qm, e, ed, s, w, u, pw, poses)
 
 
 def _tick_at(k: int, dt: float) -> str:
     return f"at t = {k * dt:.4f} s"
-
-
-def poses_from_states(platform: Platform, states: np.ndarray) -> np.ndarray:
-    """Poses relative to home (n, 6) from plant state vectors (n, 13): ``pose_from_state`` on arrays."""
-    q = states[:, 3:7] / np.linalg.norm(states[:, 3:7], axis=1, keepdims=True)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    r00 = 1 - 2 * (y * y + z * z)
-    r10 = 2 * (x * y + w * z)
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    pose = np.empty((states.shape[0], 6))
-    pose[:, :3] = states[:, :3] - platform.home_absolute_position
-    pose[:, 3] = np.arctan2(r21, r22)
-    pose[:, 4] = -np.arcsin(np.clip(r20, -1.0, 1.0))
-    pose[:, 5] = np.arctan2(r10, r00)
-    return pose

@@ -563,6 +563,14 @@ def _run_compiled(
     return result_from_compiled(case, controller.kind, run, scenario)
 
 
+def _read_only(table_rows: np.ndarray) -> np.ndarray:
+    """A view of a reference table's rows that a record may share but not change: the table
+    serves every run over it (copying both series was 0.2 ms of a 33 ms run)."""
+    view = table_rows.view()
+    view.flags.writeable = False
+    return view
+
+
 def result_from_compiled(case: cr.PreparedCase, controller: str, run: cr.CompiledRun, scenario: str = "") -> RunResult:
     """A compiled run as a :class:`RunResult` (the compiled kernel does not build Python objects)."""
     platform = case.platform
@@ -578,7 +586,7 @@ def result_from_compiled(case: cr.PreparedCase, controller: str, run: cr.Compile
     tb = case.table
     rec = RunRecord(
         t=np.arange(m) * dt,
-        q_desired=tb.q[:m].copy(),
+        q_desired=_read_only(tb.q[:m]),
         q_true=run.q_true[:m],
         q_measured=run.q_measured[:m],
         error=tb.q[:m] - run.q_true[:m],
@@ -588,8 +596,8 @@ def result_from_compiled(case: cr.PreparedCase, controller: str, run: cr.Compile
         w=run.w[:m],
         effort=run.effort[:m],
         pulses=run.pulses[:m] if platform.is_rotary else None,
-        pose_desired=tb.pose[:m].copy(),
-        pose_true=cr.poses_from_states(platform, run.states[:m]),
+        pose_desired=_read_only(tb.pose[:m]),
+        pose_true=run.pose_true[:m],
     )
     diverged = run.end not in (cr.END_OK, cr.END_COST_LIMIT)
     return RunResult(

@@ -36,6 +36,20 @@ def rotation_entries(roll, pitch, yaw):  # pragma: no cover - compiled
     )
 
 
+@njit(cache=True, inline="always")
+def euler_from_quaternion_wxyz(w, x, y, z):  # pragma: no cover - compiled
+    """(roll, pitch, yaw) of the quaternion [w, x, y, z] (normalised here): the compiled twin of
+    ``frames.euler_from_matrix(frames.matrix_from_quaternion_wxyz(q))``, the inverse of eq. 2.15–2.17
+    for |pitch| < π/2, from the three matrix entries and two more it needs."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    r20 = 2.0 * (x * z - w * y)
+    roll = math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    pitch = -math.asin(max(-1.0, min(1.0, r20)))
+    yaw = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
 @njit(cache=True, fastmath=False)
 def tick_kinematics_kernel(
     pose,
