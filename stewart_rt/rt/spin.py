@@ -14,7 +14,6 @@ Linux only (libc's ``clock_gettime``); :data:`AVAILABLE` says whether it can run
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import sys
 
 import numpy as np
@@ -24,8 +23,10 @@ _CLOCK_MONOTONIC = 1  # <linux/time.h>: the clock time.monotonic_ns reads
 
 
 def _libc_has(*names: str) -> bool:
+    # The process's own symbols, which hold libc's on Linux (ctypes.util.find_library would run
+    # ldconfig in a subprocess at import).
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
+        libc = ctypes.CDLL(None)
     except OSError:
         return False
     return all(hasattr(libc, name) for name in names)
