@@ -97,16 +97,17 @@ def test_each_waiting_policy_sleeps_what_it_says_and_ends_at_the_deadline(monkey
     # "spin" sleeps only its rest (a tenth of the period), then spins with the GIL let go
     # (rt.spin) until the GIL-holding spin of the last margin; where rt.spin cannot load, it
     # yields the CPU, and with it the GIL, at every turn of a Python loop instead.
-    slept, yields, spins, woke = [], [0], [], []
+    slept, yields, spins, woke, buffers = [], [0], [], [], set()
     real_yield, real_spin = os.sched_yield, spin_module.spin_until_without_gil
 
     def counting_yield():
         yields[0] += 1
         real_yield()
 
-    def counting_spin(deadline_ns):
+    def counting_spin(deadline_ns, timespec):
         spins.append(deadline_ns)
-        return real_spin(deadline_ns)
+        buffers.add(id(timespec))
+        return real_spin(deadline_ns, timespec)
 
     monkeypatch.setattr(clock_module.time, "sleep", slept.append)  # counted, not slept: the wait spins instead
     monkeypatch.setattr(os, "sched_yield", counting_yield)
@@ -124,7 +125,9 @@ def test_each_waiting_policy_sleeps_what_it_says_and_ends_at_the_deadline(monkey
         assert slept[0] == pytest.approx(AWAKE_REST_SHARE / 100.0)
         assert woke[0] >= deadline - 200_000  # awake until the margin
         if wait == "spin":
-            assert spins == [deadline - 200_000] and yields[0] == 0
+            clock.wait_until(clock.monotonic_ns() + 1_000_000)  # a second wait
+            assert spins[0] == deadline - 200_000 and len(spins) == 2 and yields[0] == 0
+            assert len(buffers) == 1  # the clock's buffer, made once: the loop's wait allocates nothing
         else:
             assert spins == [] and yields[0] > 0
 

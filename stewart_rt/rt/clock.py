@@ -56,6 +56,7 @@ class WallClock:
     def __init__(self, spin_margin_s: float = 0.0002, awake_rest_s: float | None = None):
         self.spin_margin_ns = int(spin_margin_s * 1e9)
         self.awake_rest_ns = None if awake_rest_s is None else int(awake_rest_s * 1e9)
+        self._timespec = spin.new_timespec()  # the GIL-free spin's clock buffer, made once
 
     monotonic_ns = staticmethod(time.monotonic_ns)
     wall_ns = staticmethod(time.time_ns)
@@ -70,20 +71,23 @@ class WallClock:
         else:
             if hold_gil_from - mono() > self.awake_rest_ns:
                 time.sleep(self.awake_rest_ns * 1e-9)
-            if spin.AVAILABLE:
-                spin.spin_until_without_gil(hold_gil_from)  # the helpers keep the GIL, as while asleep
-            else:
-                yield_cpu = os.sched_yield  # a system call: CPython lets go of the GIL around it
-                while mono() < hold_gil_from:
-                    yield_cpu()
+            self._spin_awake(hold_gil_from)
         if on_wake is not None:
             on_wake()
         while mono() < deadline_ns:
             pass
 
+    def _spin_awake(self, until_ns: int) -> None:
+        if spin.AVAILABLE:
+            spin.spin_until_without_gil(until_ns, self._timespec)  # the helpers keep the GIL, as while asleep
+            return
+        mono, yield_cpu = time.monotonic_ns, os.sched_yield  # a system call: CPython lets go of the GIL around it
+        while mono() < until_ns:
+            yield_cpu()
+
     def warm_up(self) -> None:
-        if self.awake_rest_ns is not None and spin.AVAILABLE:
-            spin.spin_until_without_gil(0)  # numba loads its cache at the first call
+        if self.awake_rest_ns is not None:
+            self._spin_awake(0)  # numba loads its cache at the first call
 
     @classmethod
     def for_loop(cls, rate_hz: float, spin_margin_s: float, awake: bool) -> WallClock:

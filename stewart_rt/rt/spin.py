@@ -52,12 +52,19 @@ def _spin_until(deadline_ns, timespec):  # pragma: no cover - compiled
         turns += 1
 
 
-def spin_until_without_gil(deadline_ns: int) -> int:
+def new_timespec() -> np.ndarray:
+    """The buffer :func:`spin_until_without_gil` reads the clock into: one per spinning thread,
+    made once, so the loop's wait allocates nothing."""
+    return np.zeros(2, dtype=np.int64)
+
+
+def spin_until_without_gil(deadline_ns: int, timespec: np.ndarray | None = None) -> int:
     """Spin, with the GIL let go, until monotonic ``deadline_ns``; returns the turns it yielded.
 
-    The GIL is taken back on return, waiting for a helper that holds it at most the switch
-    interval, as after a sleep. Raises RuntimeError where :data:`AVAILABLE` is false.
+    ``timespec`` is the caller's :func:`new_timespec` (a new one when omitted). The GIL is taken
+    back on return, waiting for a helper that holds it at most the switch interval, as after a
+    sleep. Raises RuntimeError where :data:`AVAILABLE` is false.
     """
     if not AVAILABLE:
         raise RuntimeError("spin_until_without_gil: libc's clock_gettime is not available here")
-    return int(_spin_until(deadline_ns, np.zeros(2, dtype=np.int64)))
+    return int(_spin_until(deadline_ns, new_timespec() if timespec is None else timespec))
