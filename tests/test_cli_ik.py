@@ -24,6 +24,7 @@ def test_ik_home_json_shape_and_values():
         "reachable",
         "unreachable_legs",
         "condition_number",
+        "pose_error_bound",
     }
     assert out["reachable"] is True and out["unreachable_legs"] == []
     assert out["leg_lengths_m"] == pytest.approx([0.154276] * 6, abs=1e-6)
@@ -83,3 +84,26 @@ def test_workspace_writes_plots_and_csv(tmp_path):
             lines = fh.read().splitlines()
         assert len(lines) == s["reachable"] + 1
         assert lines[0].startswith("x_m,y_m,z_m,roll_rad")
+
+
+def test_ik_reports_what_the_servo_dead_band_lets_the_pose_drift():
+    # a rotary platform's servos rest anywhere within ±1 µs of their pulse: on this preset that is
+    # ±1.57 mrad, and the alternating pattern turns it into a third of a degree of yaw
+    r = cli("ik", "0", "0", "0", "0", "0", "0", "--json")
+    assert r.returncode == 0, r.stderr
+    bound = json.loads(r.stdout)["pose_error_bound"]
+    assert bound["actuator_error"] == pytest.approx([1.0 / (2000.0 / 3.141592653589793)] * 6)
+    assert bound["rotation_pattern"] in ([1, -1, 1, -1, 1, -1], [-1, 1, -1, 1, -1, 1])
+    assert 0.30 < bound["rotation_rad"] * 180 / 3.141592653589793 < 0.45
+    assert bound["tip_m"] > bound["translation_m"] * 0.9
+    text = cli("ik", "0", "0", "0", "0", "0", "0")
+    assert "the servo's dead band, ±1 µs" in text.stdout and "° rms of tilt" in text.stdout
+
+
+def test_ik_bound_on_the_thesis_platform_only_when_asked_and_a_bad_error_is_refused():
+    r = cli("ik", "0", "0", "0", "0", "0", "0", "--preset", "thesis", "--json")
+    assert "pose_error_bound" not in json.loads(r.stdout)  # no dead band to report on a prismatic leg
+    r = cli("ik", "0", "0", "0", "0", "0", "0", "--preset", "thesis", "--json", "--actuator-error", "1e-6")
+    assert json.loads(r.stdout)["pose_error_bound"]["translation_m"] == pytest.approx(9.6e-6, rel=0.02)
+    r = cli("ik", "0", "0", "0", "0", "0", "0", "--actuator-error", "-1")
+    assert r.returncode != 0 and "--actuator-error" in r.stderr and "Traceback" not in r.stderr

@@ -206,3 +206,40 @@ def test_the_compiled_condition_number_is_numpys_svd_ratio_and_inf_when_undefine
     assert kin.condition_number(platform, singular) > 1e12
     J[2, 3] = np.nan
     assert kin.condition_number(platform, J) == np.inf
+
+
+@pytest.mark.parametrize("preset, error", [("rotary", 1.5e-3), ("thesis", 1e-5)])
+def test_pose_error_bound_is_the_worst_corner_forward_kinematics_finds(preset, error):
+    platform = load_preset(preset)
+    pose = np.array([0.004, -0.003, 0.005, 0.02, -0.03, 0.05]) * (1 if preset == "rotary" else 10)
+    bound = kin.pose_error_bound(platform, pose, error, tip_offset_m=np.array([0.0, 0.0, 0.08]))
+    q0 = kin.actuator_positions(platform, pose)
+    forward = kin.forward_from_servo_angles if platform.is_rotary else kin.forward_from_leg_lengths
+    R0 = kin.rotation_matrix(*pose[3:])
+    worst_t = worst_r = 0.0
+    rng = np.random.default_rng(0)
+    patterns = [np.array([1.0 if (k >> i) & 1 else -1.0 for i in range(6)]) for k in range(64)]
+    for signs in patterns + list(rng.uniform(-1, 1, (50, 6))):
+        fk = forward(platform, q0 + error * signs, seed=pose)
+        assert fk.converged
+        dR = kin.rotation_matrix(*fk.pose[3:]) @ R0.T
+        tilt = np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))
+        worst_t = max(worst_t, np.linalg.norm(fk.pose[:3] - pose[:3]))
+        worst_r = max(worst_r, tilt)
+    # first order in the error: the corners of forward kinematics give the bound to 1 %
+    assert worst_t == pytest.approx(bound.translation_m, rel=0.01)
+    assert worst_r == pytest.approx(bound.rotation_rad, rel=0.01)
+    signs = np.array(bound.rotation_pattern, dtype=float)
+    fk = forward(platform, q0 + error * signs, seed=pose)
+    dR = kin.rotation_matrix(*fk.pose[3:]) @ R0.T
+    assert np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)) == pytest.approx(bound.rotation_rad, rel=0.01)
+
+
+def test_pose_error_bound_refuses_a_negative_error_and_scales_with_it(rotary):
+    with pytest.raises(ValueError, match="actuator_error"):
+        kin.pose_error_bound(rotary, np.zeros(6), -1e-3)
+    small = kin.pose_error_bound(rotary, np.zeros(6), 1e-3)
+    large = kin.pose_error_bound(rotary, np.zeros(6), 2e-3)
+    assert large.rotation_rad == pytest.approx(2 * small.rotation_rad)
+    assert large.rotation_rms_rad == pytest.approx(2 * small.rotation_rms_rad)
+    assert small.rotation_rms_rad < small.rotation_rad

@@ -279,6 +279,59 @@ def condition_scale(platform: Platform) -> np.ndarray:
     return scale
 
 
+@dataclass(frozen=True)
+class PoseErrorBound:
+    """The worst pose error from actuator errors of at most ``actuator_error[i]`` each (m or rad).
+
+    ``translation_m`` and ``rotation_rad`` are the largest |δp| and |δθ| (the tilt, any axis) over
+    every error pattern; ``tip_m`` the probe tip's largest displacement; ``rotation_pattern`` the
+    signs that give the worst tilt; ``rotation_rms_rad`` the tilt's rms when the errors are
+    independent with that rms instead (noise).
+    """
+
+    actuator_error: tuple[float, ...]
+    translation_m: float
+    rotation_rad: float
+    tip_m: float
+    rotation_pattern: tuple[int, ...]
+    rotation_rms_rad: float
+
+
+_SIGN_PATTERNS = np.array([[1.0 if (k >> i) & 1 else -1.0 for i in range(6)] for k in range(64)])
+
+
+def pose_error_bound(
+    platform: Platform, pose: np.ndarray, actuator_error: float | np.ndarray, tip_offset_m: np.ndarray | None = None
+) -> PoseErrorBound:
+    """How far the pose can be from ``pose`` when actuator i is off by up to ``actuator_error`` (a
+    number, or one per actuator).
+
+    eq. 2.55 (or eq. 2.43 differentiated) inverted at ``pose``: δ[p, θ] = J⁻¹ δq. A norm is convex,
+    so its largest value over the box |δq_i| ≤ e sits at one of the box's 64 corners. Deviation:
+    linearised, so exact only to first order in e (the tests hold it to forward kinematics at 1 %).
+    ``tip_offset_m``: the probe tip in the platform frame (docs/conventions.md), default the origin.
+    """
+    pose = as_pose(pose)
+    e = np.broadcast_to(np.asarray(actuator_error, dtype=float), (6,))
+    if not np.all(np.isfinite(e) & (e >= 0)):
+        raise ValueError(f"actuator_error: must be finite numbers ≥ 0, got {actuator_error!r}")
+    J_inv = np.linalg.inv(actuator_jacobian(platform, pose))
+    offset = np.zeros(3) if tip_offset_m is None else np.asarray(tip_offset_m, dtype=float)
+    arm = rotation_matrix(*pose[3:6]) @ offset
+    corners = (_SIGN_PATTERNS * e) @ J_inv.T  # (64, 6): [δp, δθ] per sign pattern
+    rotation = np.linalg.norm(corners[:, 3:], axis=1)
+    tip = corners[:, :3] + np.cross(corners[:, 3:], arm)
+    worst = int(np.argmax(rotation))
+    return PoseErrorBound(
+        actuator_error=tuple(float(v) for v in e),
+        translation_m=float(np.linalg.norm(corners[:, :3], axis=1).max()),
+        rotation_rad=float(rotation[worst]),
+        tip_m=float(np.linalg.norm(tip, axis=1).max()),
+        rotation_pattern=tuple(int(v) for v in _SIGN_PATTERNS[worst]),
+        rotation_rms_rad=float(math.sqrt(np.sum(J_inv[3:] ** 2 * e**2))),
+    )
+
+
 @njit(cache=True)
 def scaled_condition_kernel(J, scale, scratch):  # pragma: no cover - compiled; through condition_number
     """σ_max/σ_min of J with column j times scale[j] (eq. 2.58), as √(λ_max/λ_min) of (JS)ᵀ(JS)
