@@ -140,6 +140,15 @@ SCENARIOS: dict[str, Scenario] = {
             external_wrench=probe_contact_wrench,
             servo_stiffness_scale=PROBE_CONTACT_STIFFNESS_SCALE,
         ),
+        Scenario(
+            "probe-pivot",
+            "rotary",
+            "pivot-pitch-15",
+            "a 15° pitch pivot about the probe tip after 1 s at home, in contact as probe-contact is",
+            duration_s=4.0,
+            external_wrench=probe_contact_wrench,
+            servo_stiffness_scale=PROBE_CONTACT_STIFFNESS_SCALE,
+        ),
     )
 }
 

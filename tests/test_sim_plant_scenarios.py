@@ -20,9 +20,11 @@ def test_every_spec_scenario_exists_with_its_preset_and_trajectory():
         "thesis-payload-disturbance": ("thesis", "thesis-4.1"),
         "probe-nominal": ("rotary", "fig-2.12"),
         "probe-contact": ("rotary", "fig-2.12"),
+        "probe-pivot": ("rotary", "pivot-pitch-15"),
     }
     assert {name: (s.preset, s.trajectory) for name, s in SCENARIOS.items()} == expected
-    assert all(s.duration_s == 10.0 for s in SCENARIOS.values())
+    assert all(s.duration_s == 10.0 for name, s in SCENARIOS.items() if name != "probe-pivot")
+    assert SCENARIOS["probe-pivot"].duration_s == 4.0  # 1 s at home, the pivot, and its settling
 
 
 def test_an_unknown_scenario_names_the_valid_ones():

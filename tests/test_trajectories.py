@@ -78,3 +78,25 @@ def test_reference_flags_unreachable_legs(rotary):
     ref = reference_from_pose(rotary, np.array([0, 0, 0.2, 0, 0, 0]), np.zeros(6), np.zeros(6))
     assert not ref.reachable
     assert unreachable_legs(ref) == [1, 2, 3, 4, 5, 6]
+
+
+@pytest.mark.parametrize("name, axis, degrees", [("pivot-roll-10", 3, 10.0), ("pivot-pitch-15", 4, 15.0)])
+def test_a_pivot_trajectory_turns_about_the_probe_tip_as_the_daemon_does(rotary, name, axis, degrees):
+    from stewart_rt.core.safety import SafetyConfig
+    from stewart_rt.core.tool import ToolFrame, planned_pivot, tip_position
+
+    traj = make_trajectory(name, rotary)
+    home_tip = tip_position(rotary, np.zeros(6), ToolFrame())
+    angles = np.zeros(3)
+    angles[axis - 3] = math.radians(degrees)
+    daemon_pivot, duration = planned_pivot(rotary, np.zeros(6), home_tip, angles, SafetyConfig())
+    for t in np.linspace(0.0, 1.0 + duration + 0.5, 60):
+        pose = traj.sample(t)[0]
+        assert np.linalg.norm(tip_position(rotary, pose, ToolFrame()) - home_tip) < 1e-12  # the tip stays put
+        np.testing.assert_allclose(
+            pose, daemon_pivot(max(t - 1.0, 0.0))[0], atol=1e-15
+        )  # 1 s at home, then the same motion
+        assert reference_from_pose(rotary, *traj.sample(t)).reachable
+    assert traj.sample(1.0 + duration)[0][axis] == pytest.approx(math.radians(degrees))
+    with pytest.raises(ValueError, match="needs the platform"):
+        make_trajectory(name)

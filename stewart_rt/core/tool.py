@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -101,6 +102,21 @@ def pivot_pose(platform: Platform, pose: np.ndarray, centre_m: np.ndarray, angle
 Sampler = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
+class PivotLimits(Protocol):
+    """The motion limits a pivot keeps (``core.safety.SafetyConfig`` has them)."""
+
+    @property
+    def max_linear_speed_m_s(self) -> float: ...
+    @property
+    def max_angular_speed_rad_s(self) -> float: ...
+    @property
+    def max_pivot_rate_rad_s(self) -> float: ...
+    @property
+    def max_linear_accel_m_s2(self) -> float: ...
+    @property
+    def max_angular_accel_rad_s2(self) -> float: ...
+
+
 def pivot_sampler(
     platform: Platform,
     start_pose: np.ndarray,
@@ -144,3 +160,19 @@ def pivot_duration_s(
     theta = float(np.max(np.abs(angles_rad)))
     distances = np.array([lever_m * theta, theta])
     return move_duration(distances, np.asarray(max_speed, dtype=float), np.asarray(max_accel, dtype=float))
+
+
+def planned_pivot(
+    platform: Platform, start_pose: np.ndarray, centre_m: np.ndarray, angles_rad: np.ndarray, limits: PivotLimits
+) -> tuple[Sampler, float]:
+    """The pivot the daemon runs for a ``pivot`` setpoint: its sampler and duration, as fast as
+    ``limits`` (a ``core.safety.SafetyConfig``: linear/angular speed and acceleration, and the
+    pivot rate) allow."""
+    lever = float(np.linalg.norm(absolute_position(platform, start_pose) - np.asarray(centre_m, dtype=float)))
+    duration = pivot_duration_s(
+        angles_rad,
+        lever,
+        (limits.max_linear_speed_m_s, min(limits.max_angular_speed_rad_s, limits.max_pivot_rate_rad_s)),
+        (limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2),
+    )
+    return pivot_sampler(platform, start_pose, centre_m, angles_rad, duration), duration

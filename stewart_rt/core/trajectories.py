@@ -16,6 +16,8 @@ import numpy as np
 
 from stewart_rt.core.geometry import Platform
 from stewart_rt.core.kinematics import as_pose
+from stewart_rt.core.safety import SafetyConfig
+from stewart_rt.core.tool import ToolFrame, planned_pivot, tip_position
 
 Jet = tuple[float, float, float]  # value, first derivative, second derivative
 
@@ -140,22 +142,62 @@ class Hold:
         return self.pose.copy(), np.zeros(6), np.zeros(6)
 
 
+@dataclass(frozen=True)
+class Pivot:
+    """Home for ``start_s``, then a pivot by ``angles_rad`` about the probe tip at home, then hold.
+
+    The motion is the daemon's own for a ``pivot`` setpoint (``core.tool.pivot_sampler``: min-jerk,
+    as fast as the default safety limits and pivot rate allow), about the default tool frame's tip.
+    """
+
+    name: str
+    description: str
+    angles_rad: tuple[float, float, float]
+    start_s: float
+    _sample: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+    @classmethod
+    def about_default_tip(cls, platform: Platform, name: str, description: str, angles_deg, start_s: float = 1.0):
+        angles = np.radians(np.asarray(angles_deg, dtype=float))
+        centre = tip_position(platform, np.zeros(6), ToolFrame())
+        sampler, _ = planned_pivot(platform, np.zeros(6), centre, angles, SafetyConfig())
+        return cls(name, description, (float(angles[0]), float(angles[1]), float(angles[2])), float(start_s), sampler)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tau = float(t) - self.start_s
+        if tau <= 0.0:  # at rest at home (the sampler's central difference would straddle the start)
+            return np.zeros(6), np.zeros(6), np.zeros(6)
+        return self._sample(tau)
+
+
+#: Pivots about the probe tip (issue: remote centre of motion): degrees of roll, pitch, yaw.
+_PIVOTS: dict[str, tuple[float, float, float]] = {"pivot-roll-10": (10.0, 0.0, 0.0), "pivot-pitch-15": (0.0, 15.0, 0.0)}
+
 TRAJECTORIES: dict[str, str] = {
     "thesis-4.1": "eq. 4.1 as docs/control.md reads it (circle 0.5 m, heave about home, pitch 0.5 rad, yaw 0.3°)",
     "fig-2.10": "Fig. 2.10: translation only (18/19/14 mm waves)",
     "fig-2.11": "Fig. 2.11: rotation only (0.24/0.15/0.13 rad waves)",
     "fig-2.12": "Fig. 2.12: translation plus small rotations",
+    "pivot-roll-10": "after 1 s at home, a 10° roll pivot about the probe tip (the daemon's pivot motion)",
+    "pivot-pitch-15": "after 1 s at home, a 15° pitch pivot about the probe tip (the daemon's pivot motion)",
     "hold": "hold a fixed pose (default home)",
 }
 
 _FUNCTIONS = {"thesis-4.1": _thesis_4_1, "fig-2.10": _fig_2_10, "fig-2.11": _fig_2_11, "fig-2.12": _fig_2_12}
 
 
-def make_trajectory(name: str, platform: Platform | None = None, pose=None) -> Trajectory | Hold:
-    """A built-in trajectory by name (see :data:`TRAJECTORIES`); ``pose`` is the target of "hold"."""
-    del platform  # every built-in is a pose offset from home, the same for any platform
+def make_trajectory(name: str, platform: Platform | None = None, pose=None) -> Trajectory | Hold | Pivot:
+    """A built-in trajectory by name (see :data:`TRAJECTORIES`); ``pose`` is the target of "hold".
+
+    The waves and holds are pose offsets from home, the same for any platform; a pivot turns about
+    the probe tip, so it needs the ``platform``.
+    """
     if name == "hold":
         return Hold(np.zeros(6) if pose is None else as_pose(pose).copy())
+    if name in _PIVOTS:
+        if platform is None:
+            raise ValueError(f"trajectory {name!r}: a pivot needs the platform it turns")
+        return Pivot.about_default_tip(platform, name, TRAJECTORIES[name], _PIVOTS[name])
     if name not in _FUNCTIONS:
         raise ValueError(f"trajectory: unknown name {name!r} (expected one of {', '.join(TRAJECTORIES)})")
     return Trajectory(name, TRAJECTORIES[name], _FUNCTIONS[name])

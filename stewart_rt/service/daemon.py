@@ -36,12 +36,11 @@ from stewart_rt.config.loader import Config, to_plain
 from stewart_rt.core import kinematics as kin
 from stewart_rt.core.controllers import make_controller
 from stewart_rt.core.estimation import PoseEstimator, TrackerFusion
-from stewart_rt.core.kinematics import absolute_position
 from stewart_rt.core.pwm import PulseMapper
 from stewart_rt.core.reference import Reference, ReferenceGenerator
 from stewart_rt.core.safety import MotionSupervisor, Rejection, SetpointValidator
 from stewart_rt.core.step import StepOutput, make_control_step
-from stewart_rt.core.tool import pivot_duration_s, pivot_pose, pivot_sampler, platform_pose_from_tool, tip_position
+from stewart_rt.core.tool import pivot_pose, planned_pivot, platform_pose_from_tool, tip_position
 from stewart_rt.core.trajectories import make_trajectory
 from stewart_rt.msgs.messages import (
     Counters,
@@ -228,15 +227,7 @@ class Daemon:
                 raise Rejection("non_finite", "non-finite pivot angle or centre")
             final = pivot_pose(self.platform, start, centre, angles)
             pose = self.validator.check(msgspec.structs.replace(sp, pose=final.tolist(), kind="pose"), now)
-            s = self.config.safety
-            lever = float(np.linalg.norm(absolute_position(self.platform, start) - centre))
-            duration = pivot_duration_s(
-                angles,
-                lever,
-                (s.max_linear_speed_m_s, min(s.max_angular_speed_rad_s, s.max_pivot_rate_rad_s)),
-                (s.max_linear_accel_m_s2, s.max_angular_accel_rad_s2),
-            )
-            sampler = pivot_sampler(self.platform, start, centre, angles, duration)
+            sampler, duration = planned_pivot(self.platform, start, centre, angles, self.config.safety)
             for t in np.linspace(0.0, duration, 8):
                 self.validator.check_pose(sampler(float(t))[0])
             return pose, sampler, duration
