@@ -89,10 +89,19 @@ class TruthRecordingSim(SimDriver):
             self.on_write(len(self.true_poses))
 
 
-def test_a_ten_degree_pivot_in_the_simulator_moves_the_tip_less_than_a_tenth_of_a_millimetre():
-    # The plan keeps the tip still exactly; what the plant adds is tracking error. With the
-    # shipped default set (tuned for noisy pots) that is 0.17 mm; with the set for ideal sensors,
-    # which the simulator's default sensors are, it stays under 0.1 mm (docs/control.md).
+@pytest.mark.parametrize(
+    "plant_options",
+    [{}, {"body_com_offset_m": (0.0, 0.0, 0.05)}, {"inertia_scale": 1.3}],
+    ids=["nominal", "com-5cm-high", "inertia-x1.3"],
+)
+def test_a_ten_degree_pivot_in_the_simulator_moves_the_tip_less_than_a_tenth_of_a_millimetre(plant_options):
+    # The plan keeps the tip still exactly; what the plant adds is tracking error, under the
+    # daemon's own one-tick delay. With the shipped default set (tuned for noisy pots) that is
+    # 0.14-0.15 mm; with the set for ideal sensors, which the simulator's default sensors are,
+    # 0.05-0.07 mm, also on the plants the controller does not know (a payload centre of mass
+    # 5 cm high was held out of that set's tuning, and this roll pivot too: docs/control.md).
+    from sim_plant import Plant
+
     cfg = with_overrides(
         load_config(None),
         bus={"enabled": False},
@@ -100,7 +109,8 @@ def test_a_ten_degree_pivot_in_the_simulator_moves_the_tip_less_than_a_tenth_of_
         controller={"gains": "rotary-ideal-500hz"},
     )
     clock = SimulatedClock()
-    driver = TruthRecordingSim(cfg.backend, cfg.platform, 500.0, clock=clock)
+    plant = Plant(cfg.platform, physics_dt=1 / 2000, pulse_period_s=cfg.backend.servo_pulse_period_s, **plant_options)
+    driver = TruthRecordingSim(cfg.backend, cfg.platform, 500.0, clock=clock, plant=plant)
     d = Daemon(cfg, driver=driver, clock=clock)
     reader = d.ring.reader(from_start=True)
     pivot = Setpoint(seq=1, stamp_ns=d.clock.wall_ns(), pose=[0, 0, 0, float(np.radians(10.0)), 0, 0], kind="pivot")
