@@ -9,6 +9,8 @@ from stewart_rt.core.dynamics import pose_jacobian_dot
 from stewart_rt.core.kinematics import actuator_positions, pose_jacobian
 from stewart_rt.core.motion import QuinticMove
 from stewart_rt.core.reference import reference_from_pose, unreachable_legs
+from stewart_rt.core.safety import SafetyConfig
+from stewart_rt.core.tool import ToolFrame, planned_pivot, tip_position
 from stewart_rt.core.trajectories import TRAJECTORIES, make_trajectory
 
 
@@ -82,9 +84,6 @@ def test_reference_flags_unreachable_legs(rotary):
 
 @pytest.mark.parametrize("name, axis, degrees", [("pivot-roll-10", 3, 10.0), ("pivot-pitch-15", 4, 15.0)])
 def test_a_pivot_trajectory_turns_about_the_probe_tip_as_the_daemon_does(rotary, name, axis, degrees):
-    from stewart_rt.core.safety import SafetyConfig
-    from stewart_rt.core.tool import ToolFrame, planned_pivot, tip_position
-
     traj = make_trajectory(name, rotary)
     home_tip = tip_position(rotary, np.zeros(6), ToolFrame())
     angles = np.zeros(3)

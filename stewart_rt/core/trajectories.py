@@ -146,8 +146,10 @@ class Hold:
 class Pivot:
     """Home for ``start_s``, then a pivot by ``angles_rad`` about the probe tip at home, then hold.
 
-    The motion is the daemon's own for a ``pivot`` setpoint (``core.tool.pivot_sampler``: min-jerk,
+    The motion is the daemon's own for a ``pivot`` setpoint (``core.tool.planned_pivot``: min-jerk,
     as fast as the default safety limits and pivot rate allow), about the default tool frame's tip.
+    Deviation from this module's exact jets: the pivot's rates are central differences of its
+    exact pose path, as the daemon's are.
     """
 
     name: str
@@ -157,7 +159,14 @@ class Pivot:
     _sample: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
     @classmethod
-    def about_default_tip(cls, platform: Platform, name: str, description: str, angles_deg, start_s: float = 1.0):
+    def about_default_tip(
+        cls,
+        platform: Platform,
+        name: str,
+        description: str,
+        angles_deg: tuple[float, float, float],
+        start_s: float = 1.0,
+    ) -> Pivot:
         angles = np.radians(np.asarray(angles_deg, dtype=float))
         centre = tip_position(platform, np.zeros(6), ToolFrame())
         sampler, _ = planned_pivot(platform, np.zeros(6), centre, angles, SafetyConfig())
