@@ -20,7 +20,7 @@ from pathlib import Path
 
 from stewart_rt.cli.common import CliError, print_json
 from stewart_rt.config.loader import Config, ConfigError, load_config
-from stewart_rt.rt import spin
+from stewart_rt.rt.clock import WallClock
 
 
 def register(p: argparse.ArgumentParser) -> None:
@@ -107,8 +107,8 @@ def compile_kernels(cfg: Config, ticks: int = 20) -> float:
         )
         daemon = Daemon(sim)
         daemon.warm_up()  # the controller's kernels, in this process
-        if spin.AVAILABLE:
-            spin.spin_until_without_gil(0)  # the awake wait's (`run --spin`), whatever this config's wait
+        # the awake wait's spin (`run --spin`), whatever this config's wait
+        WallClock.for_loop(cfg.loop.rate_hz, cfg.loop.spin_margin_s, awake=True).warm_up()
         if child is not None:
             child.communicate(timeout=PLANT_COMPILE_TIMEOUT_S)
         daemon.run(max_ticks=ticks)
