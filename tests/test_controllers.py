@@ -113,9 +113,11 @@ def test_first_effort_after_reset_is_bumpless(thesis):
         np.testing.assert_array_equal(ctl.telemetry.s, 0.0)
 
 
-@pytest.mark.parametrize("kind", sorted(CONTROLLERS))
-def test_compiled_law_agrees_with_the_numpy_reference(kind, thesis):
-    g = dataclasses.replace(gains_for(kind), velocity_filter_hz=200.0, pd_kp=np.full(6, 900.0))
+@pytest.mark.parametrize(("kind", "disturbance_hz"), [(k, 0.0) for k in sorted(CONTROLLERS)] + [("pb-sismc-ap", 30.0)])
+def test_compiled_law_agrees_with_the_numpy_reference(kind, disturbance_hz, thesis):
+    g = dataclasses.replace(
+        gains_for(kind), velocity_filter_hz=200.0, pd_kp=np.full(6, 900.0), predict_disturbance_hz=disturbance_hz
+    )
     traj = make_trajectory("thesis-4.1", thesis)
     ctl = make_controller(kind, thesis, g, RATE)
     rng = np.random.default_rng(3)
@@ -161,6 +163,16 @@ def test_servo_command_key_round_trips_and_refuses_an_unknown_base():
     assert "servo_command" not in ControllerGains().to_toml_table()  # "measured" is the default
     with pytest.raises(GainsError, match="servo_command: must be 'measured' or 'reference'"):
         controller_gains_from_mapping("x.pb-sismc", {"servo_command": "target"})
+
+
+def test_predict_disturbance_key_round_trips_and_refuses_a_negative_cut_off():
+    from stewart_rt.core.gains import controller_gains_from_mapping
+
+    g = controller_gains_from_mapping("x.pb-sismc-ap", {"kp": 1.0, "predict_disturbance_hz": 30})
+    assert g.predict_disturbance_hz == 30.0 and g.to_toml_table()["predict_disturbance_hz"] == 30.0
+    assert "predict_disturbance_hz" not in ControllerGains().to_toml_table()  # 0 (off) is the default
+    with pytest.raises(GainsError, match="predict_disturbance_hz: expected a number ≥ 0"):
+        controller_gains_from_mapping("x.pb-sismc-ap", {"predict_disturbance_hz": -1.0})
 
 
 def test_semi_implicit_super_twisting_settles_without_chattering():

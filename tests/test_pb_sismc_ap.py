@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from stewart_rt.analysis.loop_analysis import spectral_radius
+from stewart_rt.analysis.loop_analysis import disturbance_gain, spectral_radius
 from stewart_rt.analysis.simulation import THESIS_MAX_ERROR_M, load_scenario, precompute_references, run_closed_loop
 from stewart_rt.config.gains_files import load_gains
 from stewart_rt.config.loader import load_preset
@@ -88,3 +88,34 @@ def test_finding_k1_is_inert_and_k2_only_sets_the_linear_zone(thesis):
     assert np.max(np.abs(ref.record.s)) < phi  # never outside the linear zone
     for scale in ({"k1": 0.5}, {"k1": 2.0}, {"k2": 2.0}):
         np.testing.assert_array_equal(run(**scale).record.error, ref.record.error)
+
+
+def test_the_predictors_disturbance_estimate_cuts_a_matched_disturbance_as_the_linear_loop_predicts(thesis, refs):
+    """From commanded accelerations alone the predictor assumes no disturbance acts: under one, the
+    controller's e is off the true error by about ½h²δ, and the loop regulates the wrong thing.
+    ``predict_disturbance_hz`` adds δ̂ (measured less commanded acceleration, low-passed) to the
+    prediction; on the nominal plant, at the shipped gains, the linear one-leg loop predicts how much
+    that cuts a 20 rad/s matched disturbance, and the nonlinear run agrees (docs/control.md)."""
+    from sim_plant.disturbances import MatchedSinusoid
+    from sim_plant.plant import Plant
+
+    base = load_gains("thesis-ap-1000hz", thesis, RATE).for_controller("pb-sismc-ap")
+    results = {}
+    for hz in (0.0, 30.0):
+        g = dataclasses.replace(base, predict_disturbance_hz=hz)
+        plant = Plant(thesis, actuator_disturbance=MatchedSinusoid(0.0, 1e4, 20.0))
+        run = run_closed_loop(thesis, plant, make_controller("pb-sismc-ap", thesis, g, RATE), refs, RATE,
+                              actuation_delay_s=TICK)  # fmt: skip
+        assert not run.diverged
+        after = run.record.t >= 1.0
+        true = np.max(np.abs(run.record.error[after]))
+        seen_gap = np.max(np.abs(run.record.e[after] - run.record.error[after]))
+        results[hz] = (true, seen_gap, disturbance_gain(g, RATE, 1.0, 20.0))
+    (true0, gap0, lin0), (true30, gap30, lin30) = results[0.0], results[30.0]
+    assert gap0 > 0.25 * true0  # without δ̂ the controller does not see a third of its error
+    assert gap30 < 0.2 * gap0
+    assert lin0 / lin30 > 5.0
+    assert 0.7 < (true0 / true30) / (lin0 / lin30) < 1.4  # the linear loop's prediction holds
+    # why no shipped set uses it yet: at these gains δ̂ makes the payload's loop (κ = 0.138) unstable
+    assert spectral_radius(dataclasses.replace(base, predict_disturbance_hz=30.0), RATE, PAYLOAD_KAPPA) > 1.0
+    assert spectral_radius(base, RATE, PAYLOAD_KAPPA) < 1.0

@@ -68,8 +68,8 @@ CONTROLLER_HELP = {
 }
 
 # Rows of the controller state array.
-_Q_PREV, _V_EST, _E_INT, _SIGMA, _W, _E0, _ED0, _E, _ED, _S, _ACC1, _ACC2, _MHAT = range(13)
-_STATE_ROWS = 13
+_Q_PREV, _V_EST, _E_INT, _SIGMA, _W, _E0, _ED0, _E, _ED, _S, _ACC1, _ACC2, _MHAT, _Q_PREV2, _ACC3, _DHAT = range(16)
+_STATE_ROWS = 16
 # Rows of control_law_kernel's scratch (row 0: the payload regressor, row 1: the adapted B).
 _W_ACC, _W_PDF, _W_EINT, _W_SIGMA, _W_W, _W_QD, _W_QDD, _W_Q, _W_V = range(2, 11)
 
@@ -139,9 +139,11 @@ def control_law_kernel(
     payload estimate m̂ (``consts_unit``: a 1 kg point mass at the origin, no inertia), the
     projected update m̂⁺ = clip(m̂ + dt γ yᵀσ, 0, m_max) with y = A_1 q̈_d + H_1 q̇_d + B_1 along
     the reference and σ = ė + k_d e, and the prediction of q, q̇ and the reference
-    ``adapt[2]`` ticks ahead from the commanded accelerations that are still in flight.
-    ``adapt`` = (γ, m_max, ticks). Returns 0 normally, 1 if the effort saturated, -1 if J_x was
-    singular (effort = 0).
+    ``adapt[2]`` ticks ahead from the commanded accelerations that are still in flight, plus,
+    when ``adapt[3]`` > 0, the disturbance estimate δ̂: the measured acceleration (second
+    difference of q) less the commands that made it, low-passed at ``adapt[3]`` Hz.
+    ``adapt`` = (γ, m_max, ticks, δ̂ cut-off Hz). Returns 0 normally, 1 if the effort saturated,
+    -1 if J_x was singular (effort = 0).
     """
     if not model_ok:
         for i in range(6):
@@ -175,16 +177,25 @@ def control_law_kernel(
     # acceleration-unit terms multiplied by A, PD+ force-unit terms, e_int⁺, σ⁺, w⁺, the
     # (predicted) reference q_d, q̇_d and the (predicted) q, q̂̇ the law uses.
     h = adapt[2] * dt if mode == 5 else 0.0  # prediction horizon, s
+    beta = 1.0 - math.exp(-2.0 * math.pi * adapt[3] * dt) if mode == 5 and adapt[3] > 0.0 else 0.0
     for i in range(6):
         raw = (q_meas[i] - st[_Q_PREV, i]) / dt
         st[_V_EST, i] += alpha * (raw - st[_V_EST, i])
+        if beta > 0.0:
+            # q's second difference is the mean acceleration of the last two ticks, which the
+            # commands two and three ticks old drove: the rest is what the model does not know
+            measured = (q_meas[i] - 2.0 * st[_Q_PREV, i] + st[_Q_PREV2, i]) / (dt * dt)
+            st[_DHAT, i] += beta * (measured - 0.5 * (st[_ACC2, i] + st[_ACC3, i]) - st[_DHAT, i])
+        st[_Q_PREV2, i] = st[_Q_PREV, i]
         st[_Q_PREV, i] = q_meas[i]
         if h > 0.0:
             # the filtered backward difference is about v(t − dt/2); the command two ticks old
-            # acted over the last tick, the one a tick old acts until the next sample.
-            v_now = st[_V_EST, i] + 0.5 * dt * st[_ACC2, i]
-            work[_W_Q, i] = q_meas[i] + h * v_now + 0.5 * h * h * st[_ACC1, i]
-            work[_W_V, i] = v_now + h * st[_ACC1, i]
+            # acted over the last tick, the one a tick old acts until the next sample, each with
+            # the disturbance δ̂ (0 when off) on top.
+            v_now = st[_V_EST, i] + 0.5 * dt * (st[_ACC2, i] + st[_DHAT, i])
+            a_next = st[_ACC1, i] + st[_DHAT, i]
+            work[_W_Q, i] = q_meas[i] + h * v_now + 0.5 * h * h * a_next
+            work[_W_V, i] = v_now + h * a_next
             work[_W_QD, i] = qd_in[i] + h * qd_dot_in[i] + 0.5 * h * h * qd_ddot[i]
             work[_W_QDD, i] = qd_dot_in[i] + h * qd_ddot[i]
         else:
@@ -246,6 +257,7 @@ def control_law_kernel(
                 ys += y[i] * (st[_ED, i] - st[_ED0, i] + gains[1, i] * (st[_E, i] - st[_E0, i]))
             st[_MHAT, :] = min(max(st[_MHAT, 0] + dt * adapt[0] * ys, 0.0), adapt[1])
     for i in range(6):
+        st[_ACC3, i] = st[_ACC2, i]
         st[_ACC2, i] = st[_ACC1, i]
         st[_ACC1, i] = work[_W_ACC, i]
     return 1 if saturated else 0
@@ -281,7 +293,8 @@ class Controller:
         self._consts_unit = self._consts.copy()
         self._consts_unit[0], self._consts_unit[1:4], self._consts_unit[5:7] = 1.0, 0.0, 0.0
         self._packed = gains.packed()
-        self._adapt = np.array([gains.adapt_rate, gains.payload_max_kg, gains.predict_ticks], dtype=np.float64)
+        adapt = (gains.adapt_rate, gains.payload_max_kg, gains.predict_ticks, gains.predict_disturbance_hz)
+        self._adapt = np.array(adapt, dtype=np.float64)
         self._limit = float(platform.effort_limit)
         self._state = np.zeros((_STATE_ROWS, 6))
         self.saturated = False
@@ -295,6 +308,7 @@ class Controller:
         st[:] = 0.0
         st[_Q_PREV] = q_meas
         st[_V_EST] = 0.0 if q_rate is None else q_rate
+        st[_Q_PREV2] = q_meas - st[_V_EST] / self.rate_hz
         h = self.gains.predict_ticks / self.rate_hz if self._mode == 5 else 0.0
         # e(0), ė(0) as the first step will see them (predicted h ahead on pb-sismc-ap): s(0) = 0
         st[_E0] = ref.q + h * ref.qd + 0.5 * h * h * ref.qdd - q_meas
@@ -385,7 +399,7 @@ def control_law_reference(
 ) -> np.ndarray:
     """Readable numpy copy of :func:`control_step_kernel` (same state dict keys as the rows).
 
-    ``state`` holds q_prev, v, e_int, sigma, w, e0, ed0 and is updated in place.
+    ``state`` holds q_prev, q_prev2, v, e_int, sigma, w, e0, ed0, acc1–3, dhat, mhat and is updated in place.
     """
     mode = CONTROLLERS[kind]
     A, H, B = actuator_space_model(platform, ref.pose, ref.pose_rate)
@@ -404,13 +418,19 @@ def control_law_reference(
     alpha = 1.0 - math.exp(-2.0 * math.pi * fc * dt) if fc > 0 else 1.0
     q_meas = np.asarray(q_meas, dtype=float)
     state["v"] = state["v"] + alpha * ((q_meas - state["q_prev"]) / dt - state["v"])
-    state["q_prev"] = q_meas.copy()
+    fd = gains.predict_disturbance_hz
+    if mode == 5 and fd > 0:
+        measured = (q_meas - 2.0 * state["q_prev"] + state["q_prev2"]) / dt**2
+        beta = 1.0 - math.exp(-2.0 * math.pi * fd * dt)
+        state["dhat"] = state["dhat"] + beta * (measured - 0.5 * (state["acc2"] + state["acc3"]) - state["dhat"])
+    state["q_prev2"], state["q_prev"] = state["q_prev"], q_meas.copy()
     qd, qd_dot, q_use, v_use = ref.q, ref.qd, q_meas, state["v"]
     h = gains.predict_ticks * dt if mode == 5 else 0.0
     if h > 0:
-        v_now = state["v"] + 0.5 * dt * state["acc2"]
-        q_use = q_meas + h * v_now + 0.5 * h * h * state["acc1"]
-        v_use = v_now + h * state["acc1"]
+        v_now = state["v"] + 0.5 * dt * (state["acc2"] + state["dhat"])
+        a_next = state["acc1"] + state["dhat"]
+        q_use = q_meas + h * v_now + 0.5 * h * h * a_next
+        v_use = v_now + h * a_next
         qd = ref.q + h * ref.qd + 0.5 * h * h * ref.qdd
         qd_dot = ref.qd + h * ref.qdd
     e = qd - q_use
@@ -447,7 +467,7 @@ def control_law_reference(
             surface = ed - state["ed0"] + gains.kd * (e - state["e0"])
             estimate = float(state["mhat"]) + dt * gains.adapt_rate * float(y @ surface)
             state["mhat"] = np.clip(estimate, 0.0, gains.payload_max_kg)  # the projection onto [0, max]
-    state["acc2"], state["acc1"] = state["acc1"], acc.copy()
+    state["acc3"], state["acc2"], state["acc1"] = state["acc2"], state["acc1"], acc.copy()
     state["e"], state["ed"], state["s"] = e, ed, s
     return tau
 
@@ -461,6 +481,7 @@ def new_reference_state(q_meas: np.ndarray, ref: Reference, horizon_s: float = 0
     h = horizon_s
     return {
         "q_prev": np.asarray(q_meas, dtype=float).copy(),
+        "q_prev2": np.asarray(q_meas, dtype=float).copy(),
         "v": z.copy(),
         "e_int": z.copy(),
         "sigma": z.copy(),
@@ -469,6 +490,8 @@ def new_reference_state(q_meas: np.ndarray, ref: Reference, horizon_s: float = 0
         "ed0": ref.qd + h * ref.qdd,
         "acc1": z.copy(),
         "acc2": z.copy(),
+        "acc3": z.copy(),
+        "dhat": z.copy(),
         "mhat": 0.0,
     }
 
