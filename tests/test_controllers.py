@@ -165,7 +165,7 @@ def test_servo_command_key_round_trips_and_refuses_an_unknown_base():
         controller_gains_from_mapping("x.pb-sismc", {"servo_command": "target"})
 
 
-def test_predict_disturbance_key_round_trips_and_refuses_a_negative_cut_off():
+def test_predict_disturbance_and_payload_keys_round_trip_and_refuse_bad_values():
     from stewart_rt.core.gains import controller_gains_from_mapping
 
     g = controller_gains_from_mapping("x.pb-sismc-ap", {"kp": 1.0, "predict_disturbance_hz": 30})
@@ -173,6 +173,12 @@ def test_predict_disturbance_key_round_trips_and_refuses_a_negative_cut_off():
     assert "predict_disturbance_hz" not in ControllerGains().to_toml_table()  # 0 (off) is the default
     with pytest.raises(GainsError, match="predict_disturbance_hz: expected a number ≥ 0"):
         controller_gains_from_mapping("x.pb-sismc-ap", {"predict_disturbance_hz": -1.0})
+    told = controller_gains_from_mapping("x.pb-sismc-ap", {"payload_initial_kg": 200})
+    assert told.payload_initial_kg == 200.0 and told.to_toml_table()["payload_initial_kg"] == 200.0
+    with pytest.raises(GainsError, match="payload_initial_kg: 200 kg exceeds payload_max_kg = 100 kg"):
+        controller_gains_from_mapping(
+            "x.pb-sismc-ap", {"payload_initial_kg": 200, "adapt_rate": 1.0, "payload_max_kg": 100}
+        )
 
 
 def test_semi_implicit_super_twisting_settles_without_chattering():

@@ -119,3 +119,32 @@ def test_the_predictors_disturbance_estimate_cuts_a_matched_disturbance_as_the_l
     # why no shipped set uses it yet: at these gains δ̂ makes the payload's loop (κ = 0.138) unstable
     assert spectral_radius(dataclasses.replace(base, predict_disturbance_hz=30.0), RATE, PAYLOAD_KAPPA) > 1.0
     assert spectral_radius(base, RATE, PAYLOAD_KAPPA) < 1.0
+
+
+def test_a_declared_payload_with_the_disturbance_estimate_meets_the_thesis_under_the_delay_but_not_off_centre(thesis):
+    """The required disturbance figure (every leg under the thesis's worst, 2.3e-3 m) under the
+    one-tick delay: reached when the model is told the payload (m̂ = 200 kg from reset, no
+    adaptation) and the prediction carries δ̂ — at the shipped gains, which never saw this case.
+    What limits it is that knowledge: the same payload 5 cm above where it is declared diverges
+    (docs/control.md, "What the prediction did not know")."""
+    sc = load_scenario("thesis-payload-disturbance")
+    refs = precompute_references(thesis, make_trajectory(sc.trajectory, thesis), RATE, 3.0)
+    base = load_gains("thesis-ap-1000hz", thesis, RATE).for_controller("pb-sismc-ap")
+    told = dataclasses.replace(base, payload_initial_kg=200.0, adapt_rate=0.0, predict_disturbance_hz=100.0)
+
+    def run(gains, variants=()):
+        ctl = make_controller("pb-sismc-ap", thesis, gains, RATE)
+        plant = sc.make_plant(thesis, variants=variants)
+        out = run_closed_loop(thesis, plant, ctl, refs, RATE, actuation_delay_s=TICK, engine="compiled")
+        return out, ctl
+
+    known, ctl = run(told)
+    assert ctl.payload_estimate_kg == 200.0
+    assert not known.diverged
+    after = known.record.t >= 1.0
+    worst = np.max(np.abs(known.record.error[after]), axis=0)
+    assert np.all(worst < max(THESIS_MAX_ERROR_M["thesis-payload-disturbance"]["pb-sismc"]))
+    shipped, _ = run(base)
+    assert np.max(np.abs(shipped.record.error[shipped.record.t >= 1.0])) > 10 * worst.max()
+    off_centre, _ = run(told, variants=("payload-com-high",))
+    assert off_centre.diverged

@@ -309,6 +309,7 @@ class Controller:
         st[_Q_PREV] = q_meas
         st[_V_EST] = 0.0 if q_rate is None else q_rate
         st[_Q_PREV2] = q_meas - st[_V_EST] / self.rate_hz
+        st[_MHAT] = self.gains.payload_initial_kg if self._mode == 5 else 0.0
         h = self.gains.predict_ticks / self.rate_hz if self._mode == 5 else 0.0
         # e(0), ė(0) as the first step will see them (predicted h ahead on pb-sismc-ap): s(0) = 0
         st[_E0] = ref.q + h * ref.qd + 0.5 * h * h * ref.qdd - q_meas
@@ -472,10 +473,13 @@ def control_law_reference(
     return tau
 
 
-def new_reference_state(q_meas: np.ndarray, ref: Reference, horizon_s: float = 0.0) -> dict:
+def new_reference_state(
+    q_meas: np.ndarray, ref: Reference, horizon_s: float = 0.0, payload_initial_kg: float = 0.0
+) -> dict:
     """Initial state for :func:`control_law_reference`, matching :meth:`Controller.reset` at rest.
 
-    ``horizon_s`` is pb-sismc-ap's prediction horizon (predict_ticks / rate), 0 for the others.
+    ``horizon_s`` is pb-sismc-ap's prediction horizon (predict_ticks / rate), 0 for the others;
+    ``payload_initial_kg`` its m̂ at reset (gains ``payload_initial_kg``).
     """
     z = np.zeros(6)
     h = horizon_s
@@ -492,7 +496,7 @@ def new_reference_state(q_meas: np.ndarray, ref: Reference, horizon_s: float = 0
         "acc2": z.copy(),
         "acc3": z.copy(),
         "dhat": z.copy(),
-        "mhat": 0.0,
+        "mhat": payload_initial_kg,
     }
 
 

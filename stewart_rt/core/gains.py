@@ -21,6 +21,7 @@ the semi-implicit super-twisting adds to w per tick near the surface, st_gamma �
 (default 1) the share of s/dt it feeds back at once there (1 = deadbeat on the nominal model).
 ``velocity_filter_hz`` is the cut-off of the first-order filter on the backward-difference
 velocity estimate (0 = raw difference). pb-sismc-ap also takes ``adapt_rate``, ``payload_max_kg``,
+``payload_initial_kg`` (the payload mass the model starts from, kg; a declared payload),
 ``predict_ticks`` and ``predict_disturbance_hz`` (the cut-off of its predictor's disturbance
 estimate, Hz; 0 = off, the shipped sets' value).
 The thesis's C1 is not a gain here: it multiplies e − e(0) − ∫ė dt ≡ 0 (docs/control.md).
@@ -38,8 +39,14 @@ GAIN_VECTORS = ("kp", "kd", "ki", "pd_kp", "pd_kd", "k1", "k2", "k3", "st_alpha"
 CONTROLLER_SECTIONS = ("pb-sismc", "pb-sismc-ap", "pb-ismc", "pid-ct", "pd+", "open-loop")
 #: scalar gains besides velocity_filter_hz (pb-sismc-ap), with their defaults
 SERVO_COMMANDS = ("measured", "reference")  # the angle an RC servo's command is built on
-SCALAR_GAINS = ("adapt_rate", "payload_max_kg", "predict_ticks", "predict_disturbance_hz")
-_SCALAR_DEFAULTS = {"adapt_rate": 0.0, "payload_max_kg": 0.0, "predict_ticks": 1.0, "predict_disturbance_hz": 0.0}
+SCALAR_GAINS = ("adapt_rate", "payload_max_kg", "payload_initial_kg", "predict_ticks", "predict_disturbance_hz")
+_SCALAR_DEFAULTS = {
+    "adapt_rate": 0.0,
+    "payload_max_kg": 0.0,
+    "payload_initial_kg": 0.0,
+    "predict_ticks": 1.0,
+    "predict_disturbance_hz": 0.0,
+}
 THESIS_SET = "thesis"
 THESIS_MIN_RATE_HZ = 50_000.0
 #: relative slack on a verified rate range (a loop timed to 1 kHz ± 0.5 % is 1 kHz)
@@ -69,6 +76,8 @@ class ControllerGains:
     # pb-sismc-ap only (docs/control.md, "Adaptive, delay-compensated PB-SISMC"):
     adapt_rate: float = 0.0  # γ_m of the payload-mass update m̂⁺ = m̂ + dt γ_m yᵀσ, kg²/(W·s)
     payload_max_kg: float = 0.0  # projection bound: m̂ ∈ [0, payload_max_kg]
+    # m̂ at reset: a payload declared to the model (with adapt_rate 0 it stays), kg
+    payload_initial_kg: float = 0.0
     predict_ticks: float = 1.0  # prediction horizon of the delay compensation, ticks (0 = none)
     # cut-off of the predictor's disturbance estimate δ̂ (measured minus commanded acceleration), Hz;
     # 0 = predict from the commanded accelerations alone, as if no disturbance acted
@@ -228,6 +237,9 @@ def controller_gains_from_mapping(where: str, table: Any) -> ControllerGains:
             if value not in ("acceleration", "force"):
                 raise GainsError(f"{where}.pd_units: must be 'acceleration' or 'force', got {value!r}")
             kwargs["pd_force_units"] = value == "force"
+    initial, bound = kwargs.get("payload_initial_kg", 0.0), kwargs.get("payload_max_kg", 0.0)
+    if initial > 0 and kwargs.get("adapt_rate", 0.0) > 0 and initial > bound:
+        raise GainsError(f"{where}.payload_initial_kg: {initial:g} kg exceeds payload_max_kg = {bound:g} kg")
     return ControllerGains(**kwargs)
 
 
