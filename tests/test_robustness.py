@@ -64,3 +64,23 @@ def test_robustness_runs_every_case_on_the_sensors_and_servo_frame_asked_for(cap
     # the set tuned with a 3 ms frame is refused at 20 ms, in one line
     assert main(["robustness", "--scenario", "probe-contact", "--gains", "rotary-500hz", "--pulse-period", "0.02"]) == 2
     assert "servo frame of 2–5 ms only" in capsys.readouterr().err
+
+
+def test_a_declared_payload_and_the_disturbance_estimate_are_swept_when_a_set_uses_them():
+    from dataclasses import replace
+
+    from stewart_rt.analysis.robustness import build_cases
+    from stewart_rt.config.gains_files import load_gains
+    from stewart_rt.config.loader import load_preset
+
+    thesis = load_preset("thesis")
+    base = load_gains("thesis-ap-1000hz", thesis, 1000.0).for_controller("pb-sismc-ap")
+
+    def swept(gains):
+        return {c.parameter for c in build_cases(thesis, "pb-sismc-ap", gains, 1000.0) if c.group == "gain"}
+
+    assert not swept(base) & {"predict_disturbance_hz", "payload_initial_kg"}  # off: nothing to sweep
+    told = replace(base, predict_disturbance_hz=100.0, payload_initial_kg=200.0)
+    declared = [c for c in build_cases(thesis, "pb-sismc-ap", told, 1000.0) if c.parameter == "payload_initial_kg"]
+    assert sorted(c.gains.payload_initial_kg for c in declared) == [200.0 * f for f in sorted(GAIN_FACTORS)]
+    assert {"predict_disturbance_hz", "payload_initial_kg"} <= swept(told)

@@ -3,7 +3,9 @@
 Every case runs with the daemon's timing (the effort computed from the sample at t_k reaches the
 plant one tick later) and the scenario's sensors, and changes one thing:
 
-- ``gain``: each tuned gain ×0.5, 0.7, 0.8, 0.9, 1.1, 1.25, 1.4, 2 on its own;
+- ``gain``: each tuned gain ×0.5, 0.7, 0.8, 0.9, 1.1, 1.25, 1.4, 2 on its own, and so are a set's
+  ``predict_disturbance_hz`` and ``payload_initial_kg`` when it uses them (the latter is the
+  margin of a declared payload: how far the declaration may be off);
 - ``rate``: the loop rate ×0.5, 0.9, 1.1, 2 with the same gains (the gain file's rate check is
   bypassed on purpose: this measures what it guards against);
 - ``delay``: actuation delay 0, 0.5, 1, 2 ticks;
@@ -74,6 +76,10 @@ class Case:
         return str(v) if self.group == "variant" else "nominal"
 
 
+#: pb-sismc-ap settings ``tune`` keeps from its starting set, swept here when a set uses them
+FIXED_IN_TUNING = ("predict_disturbance_hz", "payload_initial_kg")
+
+
 def build_cases(
     platform: Platform,
     controller: str,
@@ -88,6 +94,8 @@ def build_cases(
     base = replace(base_conditions or RunConditions(), actuation_delay_s=tick, seed=seed)
     cases = [Case("nominal", "", 1.0, gains, rate_hz, base)]
     names = [d.name for d in search_space(controller, platform)] if controller != "open-loop" else []
+    if controller == "pb-sismc-ap":
+        names += [n for n in FIXED_IN_TUNING if getattr(gains, n) > 0]
     for name in names:
         for f in GAIN_FACTORS:
             v = getattr(gains, name)
