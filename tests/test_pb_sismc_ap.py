@@ -148,3 +148,32 @@ def test_a_declared_payload_with_the_disturbance_estimate_meets_the_thesis_under
     assert np.max(np.abs(shipped.record.error[shipped.record.t >= 1.0])) > 10 * worst.max()
     off_centre, _ = run(told, variants=("payload-com-high",))
     assert off_centre.diverged
+
+
+def test_finding_under_the_delay_k2_does_work_only_by_destabilising(thesis):
+    """With the declared-payload set under the disturbance, s settles into a band around 0 well inside
+    the linear zone; K2 ×0.1 (zone still wider than |s| after the start) changes nothing after 1 s, and
+    K2 ×0.01, where the super-twisting law does act, diverges (docs/control.md, "The super-twisting
+    term is inert")."""
+    sc = load_scenario("thesis-payload-disturbance")
+    refs = precompute_references(thesis, make_trajectory(sc.trajectory, thesis), RATE, 2.0)
+    told = dataclasses.replace(
+        load_gains("thesis-ap-1000hz", thesis, RATE).for_controller("pb-sismc-ap"),
+        payload_initial_kg=200.0, adapt_rate=0.0, predict_disturbance_hz=100.0,
+    )  # fmt: skip
+
+    def run(k2_scale):
+        g = dataclasses.replace(told, k2=told.k2 * k2_scale)
+        ctl = make_controller("pb-sismc-ap", thesis, g, RATE)
+        return run_closed_loop(
+            thesis, sc.make_plant(thesis), ctl, refs, RATE, actuation_delay_s=TICK, engine="compiled"
+        )
+
+    ref = run(1.0)
+    after = ref.record.t >= 1.0
+    phi = TICK**2 * told.k2[0] / told.st_alpha[0]
+    assert np.max(np.abs(ref.record.s[after])) < 0.1 * phi
+    worst = np.max(np.abs(ref.record.error[after]))
+    narrower = run(0.1)  # only the first milliseconds' |s| leaves the zone: the same after 1 s
+    assert abs(np.max(np.abs(narrower.record.error[after])) - worst) < 0.01 * worst
+    assert run(0.01).diverged
