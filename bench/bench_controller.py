@@ -9,6 +9,7 @@ Run: python bench/bench_controller.py [--n 20000] [--json]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -36,17 +37,19 @@ def numpy_reference(platform, x, xd, xdd) -> Reference:
     return Reference(actuator_positions(platform, x), Jx @ xd, Jx @ xdd + Jxd @ xd, x, xd, Jx, Jxd, True)
 
 
-def bench(preset: str, kind: str, n: int) -> dict:
+def bench(preset: str, kind: str, n: int, gains_set: str | None = None, label: str = "", **changes) -> dict:
     platform = load_preset(preset)
     rate = RATE[preset]
-    gains = load_gains(None, platform, rate).for_controller(kind)
+    gains = dataclasses.replace(load_gains(gains_set, platform, rate).for_controller(kind), **changes)
     x, xd, xdd = make_trajectory(TRAJECTORY[preset], platform).sample(1.3)
     ref = reference_from_pose(platform, x, xd, xdd)
     q = ref.q + 1e-4
     ctl = make_controller(kind, platform, gains, rate)
     ctl.reset(q, ref)
-    state = new_reference_state(q, ref)
     dt = 1.0 / rate
+    state = new_reference_state(
+        q, ref, gains.predict_ticks * dt if kind == "pb-sismc-ap" else 0.0, gains.payload_initial_kg
+    )
 
     def compiled_tick():
         r = reference_from_pose(platform, x, xd, xdd)
@@ -63,7 +66,7 @@ def bench(preset: str, kind: str, n: int) -> dict:
         "controller_step": summary(time_calls(lambda: ctl.step(ref, q, dt), n)),
         "compiled_tick": summary(time_calls(compiled_tick, n)),
     }
-    print(f"\n{preset} / {kind}")
+    print(f"\n{preset} / {kind}{label}")
     print(row("numpy reference tick (baseline)", base))
     for key in ("reference_from_pose", "controller_step", "compiled_tick"):
         print(row(key, out[key], base))
@@ -80,6 +83,12 @@ def main() -> int:
         for preset in ("thesis", "rotary")
         for kind in ("pb-sismc", "pb-ismc", "pd+")
     }
+    # the delay-compensated law, as shipped and with the disturbance estimate and a declared payload
+    results["thesis/pb-sismc-ap"] = bench("thesis", "pb-sismc-ap", args.n, "thesis-ap-1000hz")
+    results["thesis/pb-sismc-ap+dhat"] = bench(
+        "thesis", "pb-sismc-ap", args.n, "thesis-ap-1000hz", " (δ̂ 100 Hz, 200 kg declared)",
+        predict_disturbance_hz=100.0, payload_initial_kg=200.0,
+    )  # fmt: skip
     worst = max(r["compiled_tick"]["p99_us"] for r in results.values())
     print(f"\nworst compiled tick p99: {worst:.1f} µs (target ≤ 30 µs)")
     if args.json:
