@@ -5,6 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+from sim_plant.disturbances import MatchedSinusoid
+from sim_plant.plant import Plant
 from stewart_rt.analysis.loop_analysis import disturbance_gain, spectral_radius
 from stewart_rt.analysis.simulation import THESIS_MAX_ERROR_M, load_scenario, precompute_references, run_closed_loop
 from stewart_rt.config.gains_files import load_gains
@@ -96,9 +98,6 @@ def test_the_predictors_disturbance_estimate_cuts_a_matched_disturbance_as_the_l
     ``predict_disturbance_hz`` adds δ̂ (measured less commanded acceleration, low-passed) to the
     prediction; on the nominal plant, at the shipped gains, the linear one-leg loop predicts how much
     that cuts a 20 rad/s matched disturbance, and the nonlinear run agrees (docs/control.md)."""
-    from sim_plant.disturbances import MatchedSinusoid
-    from sim_plant.plant import Plant
-
     base = load_gains("thesis-ap-1000hz", thesis, RATE).for_controller("pb-sismc-ap")
     results = {}
     for hz in (0.0, 30.0):

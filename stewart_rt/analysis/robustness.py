@@ -32,7 +32,7 @@ import numpy as np
 
 from sim_plant.scenarios import PLANT_VARIANTS
 from stewart_rt.analysis.simulation import THESIS_MAX_ERROR_M, RunConditions, precompute_references, run_closed_loop
-from stewart_rt.analysis.tuning import search_space
+from stewart_rt.analysis.tuning import FIXED_SETTINGS, search_space
 from stewart_rt.core.controllers import make_controller
 from stewart_rt.core.gains import ControllerGains
 from stewart_rt.core.geometry import Platform
@@ -76,10 +76,6 @@ class Case:
         return str(v) if self.group == "variant" else "nominal"
 
 
-#: pb-sismc-ap settings ``tune`` keeps from its starting set, swept here when a set uses them
-FIXED_IN_TUNING = ("predict_disturbance_hz", "payload_initial_kg")
-
-
 def build_cases(
     platform: Platform,
     controller: str,
@@ -94,8 +90,7 @@ def build_cases(
     base = replace(base_conditions or RunConditions(), actuation_delay_s=tick, seed=seed)
     cases = [Case("nominal", "", 1.0, gains, rate_hz, base)]
     names = [d.name for d in search_space(controller, platform)] if controller != "open-loop" else []
-    if controller == "pb-sismc-ap":
-        names += [n for n in FIXED_IN_TUNING if getattr(gains, n) > 0]
+    names += [n for n in FIXED_SETTINGS.get(controller, ()) if getattr(gains, n) > 0]
     for name in names:
         for f in GAIN_FACTORS:
             v = getattr(gains, name)

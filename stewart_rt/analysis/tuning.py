@@ -70,6 +70,11 @@ class Dimension:
         return (math.log10(self.lo), math.log10(self.hi)) if self.log else (self.lo, self.hi)
 
 
+#: settings a controller's gains table may carry that PSO does not search: ``tune`` keeps them at
+#: the starting set's values (docs/control.md); ``robustness`` sweeps them when a set uses them
+FIXED_SETTINGS: dict[str, tuple[str, ...]] = {"pb-sismc-ap": ("predict_disturbance_hz", "payload_initial_kg")}
+
+
 def search_space(controller: str, platform: Platform) -> list[Dimension]:
     """The gains PSO searches for a controller, with bounds per actuator kind (scalar per gain)."""
     if platform.is_rotary:
